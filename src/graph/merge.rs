@@ -1,0 +1,1 @@
+//! Frames → place graph (to be written).

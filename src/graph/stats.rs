@@ -1,0 +1,1 @@
+//! Graph statistics (to be written).

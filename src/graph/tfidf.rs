@@ -1,0 +1,1 @@
+//! scikit-learn-compatible TF-IDF (to be written).

@@ -1,0 +1,1 @@
+//! Shortest-path graph kernel (to be written).

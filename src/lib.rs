@@ -1,0 +1,6 @@
+//! Text2Graph VPR: explainable visual place recognition over text scene graphs.
+
+pub mod cli;
+pub mod graph;
+pub mod kernel;
+pub mod parse;

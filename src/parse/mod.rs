@@ -1,0 +1,1 @@
+//! Text → scene graph (to be written).
