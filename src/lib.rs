@@ -1,6 +1,8 @@
 //! Text2Graph VPR: explainable visual place recognition over text scene graphs.
 
 pub mod cli;
+pub mod config;
 pub mod graph;
 pub mod kernel;
 pub mod parse;
+pub mod place;

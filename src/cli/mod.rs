@@ -1,1 +1,38 @@
-//! Command-line interface (to be written).
+//! Command-line interface: `t2g <command>`; the binary only parses arguments and calls here.
+
+mod graph;
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand};
+
+use crate::config::Config;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "t2g",
+    version,
+    about = "Explainable visual place recognition over text scene graphs"
+)]
+pub struct Cli {
+    /// Configuration file (default: config/default.toml when present).
+    #[arg(long, global = true, env = "T2G_CONFIG")]
+    pub config: Option<PathBuf>,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Scene-graph tools: parse descriptions, merge frames, statistics, kernel.
+    #[command(subcommand)]
+    Graph(graph::GraphCommand),
+}
+
+/// Run one command; the error is meant to be printed as a single line.
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    let config = Config::load(cli.config.as_deref())?;
+    match cli.command {
+        Command::Graph(command) => graph::run(command, &config),
+    }
+}
