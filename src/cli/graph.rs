@@ -7,6 +7,7 @@ use clap::Subcommand;
 use serde::{Deserialize, Serialize};
 
 use crate::config::Config;
+use crate::graph::normalize::FALLBACK_RELATION;
 use crate::graph::stats::stats;
 use crate::graph::{SceneGraph, validate};
 use crate::kernel::sp_kernel;
@@ -88,9 +89,16 @@ fn kernel_lines(
         if line.trim().is_empty() {
             continue;
         }
-        let pair: KernelPair = serde_json::from_str(&line)
+        let mut pair: KernelPair = serde_json::from_str(&line)
             .with_context(|| format!("line {line_no}: expected {{\"a\": graph, \"b\": graph}}"))?;
-        for (name, g) in [("a", &pair.a), ("b", &pair.b)] {
+        for (name, g) in [("a", &mut pair.a), ("b", &mut pair.b)] {
+            // A self-loop adds no shortest path: the kernel is defined with or without it,
+            // so arbitrary graphs are compared as given rather than refused.
+            // Likewise the kernel ignores relations, so an edge may omit its relation.
+            g.edges.retain(|e| e.source != e.target);
+            for e in g.edges.iter_mut().filter(|e| e.relation.trim().is_empty()) {
+                e.relation = FALLBACK_RELATION.to_string();
+            }
             validate(g, &config.graph.limits)
                 .with_context(|| format!("line {line_no}: graph {name}"))?;
         }

@@ -18,6 +18,7 @@ pub struct SceneGraph {
 pub struct Node {
     #[serde(deserialize_with = "string_or_number")]
     pub id: String,
+    #[serde(deserialize_with = "string_or_number")]
     pub label: String,
     #[serde(default)]
     pub attributes: Vec<String>,
@@ -33,7 +34,7 @@ pub struct Edge {
     #[serde(deserialize_with = "string_or_number")]
     pub target: String,
     /// Peers (whereami-text2sgm, GOTPR) call this field `relationship`.
-    #[serde(alias = "relationship")]
+    #[serde(alias = "relationship", default)]
     pub relation: String,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub frames: Vec<String>,
@@ -86,7 +87,7 @@ impl SceneGraph {
     }
 }
 
-/// Peers write node ids as numbers or strings; both become strings here.
+/// Peers write node ids (and sometimes labels) as numbers or strings; both become strings.
 fn string_or_number<'de, D: Deserializer<'de>>(deserializer: D) -> Result<String, D::Error> {
     #[derive(Deserialize)]
     #[serde(untagged)]
