@@ -2,7 +2,6 @@
 
 use std::collections::HashSet;
 
-use crate::graph::vocabulary::squash;
 use crate::graph::{Edge, SceneGraph, Vocabulary};
 
 /// Relation used for phrasings the vocabulary does not know: the relation set is closed so
