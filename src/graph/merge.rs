@@ -105,10 +105,10 @@ impl Default for MergeOptions {
     }
 }
 
-/// A node of one input frame.
+/// A node of one input frame. Mentions are listed by (frame id, node position), so their index
+/// is a canonical key.
 struct Mention<'a> {
     frame: usize,
-    position: usize,
     node: &'a Node,
 }
 
@@ -122,12 +122,7 @@ pub fn merge_frames(frames: &[Frame], options: &MergeOptions) -> SceneGraph {
             f.graph
                 .nodes
                 .iter()
-                .enumerate()
-                .map(move |(position, node)| Mention {
-                    frame,
-                    position,
-                    node,
-                })
+                .map(move |node| Mention { frame, node })
         })
         .collect();
 
