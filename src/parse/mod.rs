@@ -46,6 +46,9 @@
 //!   their edges and attributes that mention them), so "a parking lot filled with cars" keeps
 //!   only the parking lot.
 //!
+//! * A description whose every object is transient ("a white van, a black SUV, a man walking")
+//!   yields one `road` node: traffic implies a road, and every frame keeps a node.
+//!
 //! Output is normalised and renumbered "1", "2", ... in order of mention, at most 256 nodes.
 
 pub mod gold;
@@ -55,7 +58,11 @@ pub mod rules;
 use std::collections::HashMap;
 use std::sync::OnceLock;
 
-use crate::graph::{Edge, NormalizeOptions, SceneGraph, Vocabulary, normalize};
+use crate::graph::{Edge, Node, NormalizeOptions, SceneGraph, Vocabulary, normalize};
+
+/// The node of a description that mentions only transient things (all vehicles, people):
+/// traffic implies a road, and every frame keeps at least one node.
+pub const TRAFFIC_ONLY_LABEL: &str = "road";
 use lexicon::{Lexicon, PhraseSet};
 use rules::Context;
 use rules::builder::Builder;
@@ -116,7 +123,14 @@ impl RuleParser {
     /// Parse a description into a normalised scene graph. Never panics.
     pub fn parse(&self, text: &str) -> SceneGraph {
         let raw = self.parse_raw(text);
-        renumber(normalize(&raw, &self.vocab, NormalizeOptions::default()))
+        let mut graph = normalize(&raw, &self.vocab, NormalizeOptions::default());
+        if graph.nodes.is_empty() && !raw.nodes.is_empty() {
+            // Only traffic was described: the one static thing it implies is the road.
+            graph
+                .nodes
+                .push(Node::new("1", TRAFFIC_ONLY_LABEL, Vec::new()));
+        }
+        renumber(graph)
     }
 
     /// The graph before normalisation (transient nodes still present).

@@ -29,3 +29,15 @@ fn zz_debug_dump() {
         }
     }
 }
+
+#[test]
+fn zz_debug_np() {
+    let Ok(s) = std::env::var("T2G_NP") else {
+        return;
+    };
+    let p = RuleParser::builtin();
+    let ctx = p.context();
+    let toks = rules::tokens::tokenize(&s);
+    println!("{:?}", ctx.noun_phrase(&toks, 0, 0));
+    println!("{:?}", ctx.noun_phrase(&toks, 3, 0));
+}

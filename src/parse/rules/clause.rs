@@ -20,6 +20,8 @@ enum Mode {
     Inverted { landmark: usize, relation: String },
     /// A part, property or carried object of `host`.
     With { host: usize },
+    /// An object running along `host` ("lined with trees").
+    Lined { host: usize },
 }
 
 /// The objects one segment produced.
@@ -41,6 +43,13 @@ impl Clause {
             .find(|&n| !b.is_transient(n))
             .or_else(|| self.top.first().copied())
     }
+}
+
+/// An inverted clause ("Behind it is a park", "Directly across from ...") starts with its
+/// relation: nothing but adverbs before it.
+fn only_adverbs(toks: &[Token]) -> bool {
+    toks.iter()
+        .all(|t| t.word().is_some_and(|w| w.ends_with("ly")) || t.is_punct(','))
 }
 
 /// The end of a dropped clause: the next comma, stop, or "and" starting a new phrase.
@@ -114,7 +123,7 @@ impl Context<'_> {
                     .canonical_relation(&phrase.join(" "))
                     .unwrap_or(crate::graph::normalize::FALLBACK_RELATION)
                     .to_string();
-                mode = if i == 0 && anchor.is_none() {
+                mode = if anchor.is_none() && clause.top.is_empty() && only_adverbs(&toks[..i]) {
                     Mode::Inverted {
                         landmark: usize::MAX,
                         relation,
@@ -151,6 +160,8 @@ impl Context<'_> {
             }
             if let Some(k) = lex.with_words.match_at(toks, i) {
                 match anchor {
+                    // "lined with trees": the objects run along the host.
+                    Some(host) if t.lower == "lined" => mode = Mode::Lined { host },
                     Some(host) => mode = Mode::With { host },
                     None => mode = Mode::Plain,
                 }
@@ -158,7 +169,12 @@ impl Context<'_> {
                 i += k;
                 continue;
             }
-            if let Some(k) = lex.drop_clauses.match_at(toks, i) {
+            // "loading docks": a multi-word noun wins over the verb reading of its first word.
+            let noun_here = self
+                .nouns
+                .match_at_plural(toks, i, |x| self.vocab.singular_word(x))
+                .is_some_and(|k| k >= 2);
+            if let Some(k) = lex.drop_clauses.match_at(toks, i).filter(|_| !noun_here) {
                 i = skip_clause(self, toks, i + k);
                 continue;
             }
@@ -178,7 +194,7 @@ impl Context<'_> {
                     .nouns
                     .match_at_plural(toks, i, |x| self.vocab.singular_word(x))
                     .is_none();
-            if participle && last.is_some() {
+            if participle && last.is_some() && !noun_here {
                 // "parked along the curb" keeps the relation; "reflecting the sky" is dropped.
                 if self.relations.match_at(toks, i + 1).is_some()
                     || toks.get(i + 1).is_none_or(|n| n.kind == Kind::Punct)
@@ -254,6 +270,12 @@ impl Context<'_> {
                         mode = Mode::Plain;
                     }
                     last = Some(n);
+                }
+                Mode::Lined { host } => {
+                    if let Some(n) = node.or_else(|| self.add(b, &np)) {
+                        b.add_edge(n, host, "along");
+                        last = Some(n);
+                    }
                 }
                 Mode::With { host } => {
                     if node.is_some() {
