@@ -89,10 +89,8 @@ impl PhraseSet {
         last_eq: impl Fn(&str, &str) -> bool,
     ) -> Option<usize> {
         let first = tokens.get(pos)?.word()?;
-        let candidates = self.by_first.get(first).or_else(|| {
-            // A one-word plural ("trees") is looked up by its singular too.
-            None
-        });
+        // A one-word plural ("trees") is looked up by its singular too.
+        let candidates = self.by_first.get(first);
         let candidates = match candidates {
             Some(c) => c,
             None => return self.single_plural(first, &last_eq),

@@ -2,42 +2,176 @@
 
 use super::*;
 
+fn parse(text: &str) -> SceneGraph {
+    RuleParser::builtin().parse(text)
+}
+
 fn labels(g: &SceneGraph) -> Vec<&str> {
     g.nodes.iter().map(|n| n.label.as_str()).collect()
 }
 
-#[test]
-fn smoke() {
-    let g = RuleParser::builtin().parse("a red brick church next to a small park");
-    assert_eq!(labels(&g), vec!["church", "park"]);
+fn edges(g: &SceneGraph) -> Vec<(String, String, String)> {
+    g.edges
+        .iter()
+        .map(|e| (e.source.clone(), e.target.clone(), e.relation.clone()))
+        .collect()
+}
+
+fn e(s: &str, t: &str, r: &str) -> (String, String, String) {
+    (s.into(), t.into(), r.into())
 }
 
 #[test]
-fn zz_debug_dump() {
-    let Ok(path) = std::env::var("T2G_DUMP") else {
-        return;
-    };
-    let text = std::fs::read_to_string(path).unwrap_or_default();
-    for line in text.lines() {
-        let g = RuleParser::builtin().parse(line);
-        println!("\n>> {line}");
-        for n in &g.nodes {
-            println!("  {} {} {:?}", n.id, n.label, n.attributes);
-        }
-        for e in &g.edges {
-            println!("  {} -{}-> {}", e.source, e.relation, e.target);
-        }
+fn enumeration_chains_items_left_to_right() {
+    let g = parse(
+        "From left to right, the features are: 1. A tree with green foliage; 2. A blue construction barrier with the text \"GOTHAM\"; 3. A black lamppost, and 4. A bench.",
+    );
+    assert_eq!(
+        labels(&g),
+        vec!["tree", "construction barrier", "street light", "bench"]
+    );
+    assert_eq!(g.nodes[0].attributes, vec!["green foliage"]);
+    assert_eq!(g.nodes[1].attributes, vec!["blue", "\"GOTHAM\""]);
+    assert_eq!(
+        edges(&g),
+        vec![
+            e("1", "2", "left of"),
+            e("2", "3", "left of"),
+            e("3", "4", "left of")
+        ]
+    );
+    let ids: Vec<&str> = g.nodes.iter().map(|n| n.id.as_str()).collect();
+    assert_eq!(ids, vec!["1", "2", "3", "4"]);
+}
+
+#[test]
+fn chain_stays_linked_over_a_dropped_item() {
+    let g = parse("From left to right: 1. A church. 2. A yellow taxi. 3. A gas station.");
+    assert_eq!(labels(&g), vec!["church", "gas station"]);
+    assert_eq!(edges(&g), vec![e("1", "2", "left of")]);
+}
+
+#[test]
+fn signage_is_kept_as_quoted_attribute() {
+    let g = parse("A sign reading GOTHAM above a shop called Joe's.");
+    assert_eq!(labels(&g), vec!["sign", "shop"]);
+    assert_eq!(g.nodes[0].attributes, vec!["\"GOTHAM\""]);
+    assert_eq!(g.nodes[1].attributes, vec!["\"Joe's\""]);
+    assert_eq!(edges(&g), vec![e("1", "2", "above")]);
+    let g = parse("A Verizon sign");
+    assert_eq!(g.nodes[0].attributes, vec!["\"Verizon\""]);
+    let g = parse("A storefront with a blue awning labeled \"SILVER STAR DELI.\"");
+    assert_eq!(
+        g.nodes[0].attributes,
+        vec!["blue awning", "\"SILVER STAR DELI\""]
+    );
+}
+
+#[test]
+fn with_parts_are_attributes_and_objects_are_nodes() {
+    let g = parse("A building with a red roof and arched windows");
+    assert_eq!(labels(&g), vec!["building"]);
+    assert_eq!(g.nodes[0].attributes, vec!["red roof", "arched windows"]);
+    let g = parse("A building with a sign reading OPEN");
+    assert_eq!(labels(&g), vec!["building", "sign"]);
+    assert_eq!(g.nodes[1].attributes, vec!["\"OPEN\""]);
+    assert_eq!(edges(&g), vec![e("2", "1", "on")]);
+    let g = parse("A small park with benches");
+    assert_eq!(edges(&g), vec![e("2", "1", "in")]);
+}
+
+#[test]
+fn prose_relation_after_comma_attaches_to_subject() {
+    let g = parse("a red brick church next to a small park, across the street from a gas station");
+    assert_eq!(labels(&g), vec!["church", "park", "gas station"]);
+    assert_eq!(g.nodes[0].attributes, vec!["red", "brick"]);
+    assert_eq!(g.nodes[1].attributes, vec!["small"]);
+    assert_eq!(
+        edges(&g),
+        vec![e("1", "2", "next to"), e("1", "3", "across from")]
+    );
+}
+
+#[test]
+fn prose_inversion_and_pronouns() {
+    let g = parse("There is a bakery. Behind it is a parking lot.");
+    assert_eq!(labels(&g), vec!["bakery", "parking lot"]);
+    assert_eq!(edges(&g), vec![e("2", "1", "behind")]);
+}
+
+#[test]
+fn transient_things_vanish() {
+    let g = parse("A parking lot filled with cars");
+    assert_eq!(labels(&g), vec!["parking lot"]);
+    assert!(g.nodes[0].attributes.is_empty());
+    let g = parse("Two individuals standing at the entrance");
+    assert_eq!(labels(&g), vec!["door"]);
+    let g = parse("From left to right: 1. A white van, 2. A man walking a dog.");
+    assert_eq!(labels(&g), vec![TRAFFIC_ONLY_LABEL]);
+}
+
+#[test]
+fn filler_is_dropped() {
+    let g = parse(
+        "A tree providing shade, a prominent sign indicating local commerce in the background",
+    );
+    assert_eq!(labels(&g), vec!["tree", "sign"]);
+    assert!(g.nodes.iter().all(|n| n.attributes.is_empty()));
+}
+
+#[test]
+fn plurals_synonyms_and_collections() {
+    let g = parse("A row of palm trees and two decorative streetlamps");
+    assert_eq!(labels(&g), vec!["tree", "street light"]);
+    assert_eq!(g.nodes[0].attributes, vec!["row", "palm"]);
+    assert_eq!(g.nodes[1].attributes, vec!["two", "decorative"]);
+}
+
+#[test]
+fn garbage_input_never_panics() {
+    for text in [
+        "",
+        "1. 2. 3.",
+        "\"",
+        "“",
+        ",,,;;;",
+        "with with with",
+        "of of of the the",
+        "From left to right:",
+        "1) 2) 3)",
+        "It. Them. It.",
+    ] {
+        let g = parse(text);
+        assert!(g.nodes.len() <= rules::builder::MAX_NODES, "{text}");
     }
+    assert!(parse("").nodes.is_empty());
+    assert!(parse("1. 2. 3.").nodes.is_empty());
 }
 
 #[test]
-fn zz_debug_np() {
-    let Ok(s) = std::env::var("T2G_NP") else {
-        return;
-    };
-    let p = RuleParser::builtin();
-    let ctx = p.context();
-    let toks = rules::tokens::tokenize(&s);
-    println!("{:?}", ctx.noun_phrase(&toks, 0, 0));
-    println!("{:?}", ctx.noun_phrase(&toks, 3, 0));
+fn long_random_input_is_capped_and_fast_enough() {
+    // 100 KB of pseudo-random words, punctuation and quotes (deterministic LCG).
+    let words = [
+        "a", "the", "tree", "sign", "with", "next", "to", "\"", "1.", ",", "reading", "GOTHAM",
+        "of", "and", "red", "building", ";", "é", "“", "it",
+    ];
+    let mut state: u64 = 42;
+    let mut text = String::new();
+    while text.len() < 100_000 {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        text.push_str(words[(state >> 33) as usize % words.len()]);
+        text.push(' ');
+    }
+    let started = std::time::Instant::now();
+    let g = parse(&text);
+    assert!(!g.nodes.is_empty());
+    assert!(g.nodes.len() <= rules::builder::MAX_NODES);
+    assert!(
+        g.nodes
+            .iter()
+            .all(|n| n.attributes.len() <= rules::builder::MAX_ATTRIBUTES)
+    );
+    assert!(started.elapsed().as_secs() < 10, "parse must stay linear");
 }

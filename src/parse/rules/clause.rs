@@ -338,7 +338,7 @@ impl Context<'_> {
             return Some(n);
         }
         let text_noun = lex.text_nouns.contains(&np.head) || lex.text_nouns.contains(head_word);
-        if !(text_noun && !np.texts.is_empty()) {
+        if !text_noun || np.texts.is_empty() {
             b.add_attribute(host, np.phrase());
         }
         for text in np.texts {
