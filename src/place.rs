@@ -83,7 +83,7 @@ impl PlaceBuilder {
                 limit: self.max_text_bytes,
             });
         }
-        Ok(self.parser.parse(text))
+        Ok(self.parser.parse_with(text, self.normalize))
     }
 
     /// Validate then normalise a client-supplied graph.

@@ -50,10 +50,20 @@ fn permutations(n: usize) -> Vec<Vec<usize>> {
 fn merged_place_graphs_are_identical_under_every_frame_permutation() {
     let Some(places) = places() else { return };
     let builder = PlaceBuilder::from_config(&Config::default()).expect("builder");
-    for (name, frames) in &places {
-        let reference = serde_json::to_string(&builder.build(frames).expect("place builds"))
+    for (name, descriptions) in &places {
+        let reference = serde_json::to_string(&builder.build(descriptions).expect("place builds"))
             .expect("serialises");
-        for order in permutations(frames.len()).into_iter().skip(1) {
+        // Parsing is per frame and deterministic; parse once, then permute the frame graphs
+        // (which go through the same validate → normalise → merge path).
+        let frames: Vec<FrameInput> = descriptions
+            .iter()
+            .enumerate()
+            .map(|(i, f)| FrameInput::Graph {
+                id: None,
+                graph: builder.frame_graph(i, f).expect("frame parses"),
+            })
+            .collect();
+        for order in permutations(frames.len()) {
             let permuted: Vec<FrameInput> = order.iter().map(|&i| frames[i].clone()).collect();
             let merged = serde_json::to_string(&builder.build(&permuted).expect("place builds"))
                 .expect("serialises");

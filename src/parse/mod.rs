@@ -58,11 +58,8 @@ pub mod rules;
 use std::collections::HashMap;
 use std::sync::OnceLock;
 
-use crate::graph::{Edge, Node, NormalizeOptions, SceneGraph, Vocabulary, normalize};
+use crate::graph::{Edge, NormalizeOptions, SceneGraph, Vocabulary, normalize};
 
-/// The node of a description that mentions only transient things (all vehicles, people):
-/// traffic implies a road, and every frame keeps at least one node.
-pub const TRAFFIC_ONLY_LABEL: &str = "road";
 use lexicon::{Lexicon, PhraseSet};
 use rules::Context;
 use rules::builder::Builder;
@@ -120,17 +117,16 @@ impl RuleParser {
         }
     }
 
-    /// Parse a description into a normalised scene graph. Never panics.
+    /// Parse a description into a normalised scene graph (default normalisation: transient
+    /// objects dropped). Never panics. A description of traffic alone yields an empty graph.
     pub fn parse(&self, text: &str) -> SceneGraph {
+        self.parse_with(text, NormalizeOptions::default())
+    }
+
+    /// Parse and normalise with the given options.
+    pub fn parse_with(&self, text: &str, options: NormalizeOptions) -> SceneGraph {
         let raw = self.parse_raw(text);
-        let mut graph = normalize(&raw, &self.vocab, NormalizeOptions::default());
-        if graph.nodes.is_empty() && !raw.nodes.is_empty() {
-            // Only traffic was described: the one static thing it implies is the road.
-            graph
-                .nodes
-                .push(Node::new("1", TRAFFIC_ONLY_LABEL, Vec::new()));
-        }
-        renumber(graph)
+        renumber(normalize(&raw, &self.vocab, options))
     }
 
     /// The graph before normalisation (transient nodes still present).

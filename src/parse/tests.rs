@@ -107,7 +107,7 @@ fn transient_things_vanish() {
     let g = parse("Two individuals standing at the entrance");
     assert_eq!(labels(&g), vec!["door"]);
     let g = parse("From left to right: 1. A white van, 2. A man walking a dog.");
-    assert_eq!(labels(&g), vec![TRAFFIC_ONLY_LABEL]);
+    assert!(labels(&g).is_empty(), "{g:?}");
 }
 
 #[test]
