@@ -29,7 +29,9 @@ pub enum GraphError {
     TooManyNodes { actual: usize, limit: usize },
     #[error("graph has {actual} edges, more than the limit of {limit}")]
     TooManyEdges { actual: usize, limit: usize },
-    #[error("node {index} (id {id:?}) has a {actual}-character {field}, longer than the limit of {limit}")]
+    #[error(
+        "node {index} (id {id:?}) has a {actual}-character {field}, longer than the limit of {limit}"
+    )]
     TooLong {
         index: usize,
         id: String,

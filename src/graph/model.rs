@@ -124,7 +124,10 @@ mod tests {
             edges: vec![],
         };
         let json = serde_json::to_string(&g).expect("serialise");
-        assert_eq!(json, r#"{"nodes":[{"id":"n1","label":"tree","attributes":[]}],"edges":[]}"#);
+        assert_eq!(
+            json,
+            r#"{"nodes":[{"id":"n1","label":"tree","attributes":[]}],"edges":[]}"#
+        );
     }
 
     #[test]

@@ -2,7 +2,6 @@
 
 use std::collections::HashSet;
 
-use crate::graph::vocabulary::squash;
 use crate::graph::{Edge, SceneGraph, Vocabulary};
 
 /// Relation used for phrasings the vocabulary does not know: the relation set is closed so
@@ -77,7 +76,10 @@ pub fn normalize(graph: &SceneGraph, vocab: &Vocabulary, options: NormalizeOptio
     }
 
     let mut seen = HashSet::new();
-    edges.retain(|e| e.source != e.target && seen.insert((e.source.clone(), e.target.clone(), e.relation.clone())));
+    edges.retain(|e| {
+        e.source != e.target
+            && seen.insert((e.source.clone(), e.target.clone(), e.relation.clone()))
+    });
     SceneGraph { nodes, edges }
 }
 
@@ -95,8 +97,7 @@ fn bridge_over(edges: Vec<Edge>, gone: &str) -> Vec<Edge> {
             .filter(|e| e.source == gone && e.relation == incoming.relation)
         {
             if incoming.source != outgoing.target {
-                let mut bridged =
-                    Edge::new(&incoming.source, &outgoing.target, &incoming.relation);
+                let mut bridged = Edge::new(&incoming.source, &outgoing.target, &incoming.relation);
                 bridged.frames = incoming.frames.clone();
                 kept.push(bridged);
             }
@@ -140,7 +141,10 @@ mod tests {
                 node("1", "Lampposts", &["Tall ", "tall", "BLACK"]),
                 node("2", "Trees", &["with green foliage"]),
             ],
-            edges: vec![Edge::new("1", "2", "To the left of"), Edge::new("1", "2", "left of")],
+            edges: vec![
+                Edge::new("1", "2", "To the left of"),
+                Edge::new("1", "2", "left of"),
+            ],
         };
         let n = normalize(&g, Vocabulary::builtin(), NormalizeOptions::default());
         assert_eq!(n.nodes[0].label, "street light");
@@ -181,7 +185,13 @@ mod tests {
         assert_eq!(n.nodes[1].attributes, vec!["large"]);
         assert_eq!(n.edges, vec![Edge::new("1", "4", "left of")]);
 
-        let kept = normalize(&g, Vocabulary::builtin(), NormalizeOptions { drop_transient: false });
+        let kept = normalize(
+            &g,
+            Vocabulary::builtin(),
+            NormalizeOptions {
+                drop_transient: false,
+            },
+        );
         assert_eq!(kept.nodes.len(), 4);
     }
 

@@ -147,7 +147,9 @@ mod tests {
     fn names_the_dangling_edge() {
         let g = graph(&[("1", "tree")], &[("1", "7", "left of")]);
         let err = validate(&g, &GraphLimits::default()).unwrap_err();
-        assert!(matches!(&err, GraphError::DanglingEdge { index: 0, missing, .. } if missing == "7"));
+        assert!(
+            matches!(&err, GraphError::DanglingEdge { index: 0, missing, .. } if missing == "7")
+        );
         assert!(err.to_string().contains("unknown node id \"7\""));
     }
 
@@ -156,7 +158,11 @@ mod tests {
         let dup = graph(&[("1", "tree"), ("1", "sign")], &[]);
         assert!(matches!(
             validate(&dup, &GraphLimits::default()),
-            Err(GraphError::DuplicateNodeId { first: 0, second: 1, .. })
+            Err(GraphError::DuplicateNodeId {
+                first: 0,
+                second: 1,
+                ..
+            })
         ));
         let empty = graph(&[("1", " ")], &[]);
         assert!(matches!(
@@ -179,12 +185,20 @@ mod tests {
         let g = graph(&[("1", "tree"), ("2", "sign")], &[]);
         assert_eq!(
             validate(&g, &limits),
-            Err(GraphError::TooManyNodes { actual: 2, limit: 1 })
+            Err(GraphError::TooManyNodes {
+                actual: 2,
+                limit: 1
+            })
         );
         let long = graph(&[("1", &"x".repeat(65))], &[]);
         assert!(matches!(
             validate(&long, &GraphLimits::default()),
-            Err(GraphError::TooLong { field: "label", actual: 65, limit: 64, .. })
+            Err(GraphError::TooLong {
+                field: "label",
+                actual: 65,
+                limit: 64,
+                ..
+            })
         ));
     }
 }

@@ -54,9 +54,8 @@ impl Vocabulary {
     }
 
     pub fn from_path(path: &Path) -> Result<Self, GraphError> {
-        let text = std::fs::read_to_string(path).map_err(|e| {
-            GraphError::Vocabulary(format!("cannot read {}: {e}", path.display()))
-        })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| GraphError::Vocabulary(format!("cannot read {}: {e}", path.display())))?;
         Self::from_toml(&text)
     }
 
@@ -84,12 +83,54 @@ impl Vocabulary {
         }
         let transient: HashSet<String> = file.transient.labels.iter().map(|l| squash(l)).collect();
         let keep_as_is = [
-            "glass", "grass", "bus", "gas", "canvas", "class", "moss", "terrace", "overpass",
-            "campus", "cross", "boss", "bypass", "trellis", "series", "species", "news",
-            "lettering", "signage", "foliage", "greenery", "scaffolding", "shrubbery", "people",
-            "debris", "mattress", "business", "access", "express", "press", "fitness", "address",
-            "atlas", "chassis", "corps", "apparatus", "compass", "walrus", "octopus", "cactus",
-            "minibus", "plus", "trolleybus", "status", "circus", "lotus", "bonus", "virus",
+            "glass",
+            "grass",
+            "bus",
+            "gas",
+            "canvas",
+            "class",
+            "moss",
+            "terrace",
+            "overpass",
+            "campus",
+            "cross",
+            "boss",
+            "bypass",
+            "trellis",
+            "series",
+            "species",
+            "news",
+            "lettering",
+            "signage",
+            "foliage",
+            "greenery",
+            "scaffolding",
+            "shrubbery",
+            "people",
+            "debris",
+            "mattress",
+            "business",
+            "access",
+            "express",
+            "press",
+            "fitness",
+            "address",
+            "atlas",
+            "chassis",
+            "corps",
+            "apparatus",
+            "compass",
+            "walrus",
+            "octopus",
+            "cactus",
+            "minibus",
+            "plus",
+            "trolleybus",
+            "status",
+            "circus",
+            "lotus",
+            "bonus",
+            "virus",
         ]
         .into_iter()
         .map(String::from)
@@ -114,7 +155,10 @@ impl Vocabulary {
             return squashed;
         }
         let singular = self.singular_phrase(&squashed);
-        self.label_synonyms.get(&singular).cloned().unwrap_or(singular)
+        self.label_synonyms
+            .get(&singular)
+            .cloned()
+            .unwrap_or(singular)
     }
 
     /// Singularise the head (last word) of a phrase: "palm trees" → "palm tree".
