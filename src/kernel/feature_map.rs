@@ -27,36 +27,47 @@ pub struct SpFeatureMap {
 impl SpFeatureMap {
     /// The feature map of `g`: labelled features `(label(u), label(v), d)` or unlabelled `d`.
     pub fn from_graph(g: &KernelGraph, labelled: bool) -> Self {
-        let mut counts: HashMap<u64, u32> = HashMap::new();
+        let mut counts: Vec<(u64, u32)> = Vec::new();
         if labelled {
-            // Intern labels so that each distinct (label_u, label_v, d) is hashed once.
-            let mut ids: HashMap<&str, u32> = HashMap::new();
+            // Intern labels so that each distinct (label_u, label_v, d) is hashed once:
+            // collect (label id u, label id v, d) for every pair, sort, run-length count,
+            // then hash each run's labels.
+            let mut ids: HashMap<&str, u32> = HashMap::with_capacity(g.len());
+            let mut names: Vec<&str> = Vec::with_capacity(g.len());
             let label_ids: Vec<u32> = g
                 .labels()
                 .iter()
                 .map(|l| {
-                    let next = ids.len() as u32;
-                    *ids.entry(l.as_str()).or_insert(next)
+                    *ids.entry(l.as_str()).or_insert_with(|| {
+                        names.push(l.as_str());
+                        (names.len() - 1) as u32
+                    })
                 })
                 .collect();
-            let mut triples: HashMap<(u32, u32, u32), (usize, usize, u32)> = HashMap::new();
-            paths::for_each_pair(g, |u, v, d| {
-                let entry = triples
-                    .entry((label_ids[u], label_ids[v], d))
-                    .or_insert((u, v, 0));
-                entry.2 += 1;
-            });
-            // Distinct labels hash to distinct keys (up to 64-bit collisions), so each
-            // triple gets its own key; `+=` only matters on a collision.
-            for ((_, _, d), (u, v, c)) in triples {
-                *counts
-                    .entry(labelled_key(g.label(u), g.label(v), d))
-                    .or_default() += c;
+            let mut triples: Vec<(u32, u32, u32)> = Vec::new();
+            paths::for_each_pair(g, |u, v, d| triples.push((label_ids[u], label_ids[v], d)));
+            triples.sort_unstable();
+            for chunk in triples.chunk_by(|x, y| x == y) {
+                let (lu, lv, d) = chunk[0];
+                let key = labelled_key(names[lu as usize], names[lv as usize], d);
+                counts.push((key, chunk.len() as u32));
             }
         } else {
+            let mut by_distance: Vec<u32> = Vec::new();
             paths::for_each_pair(g, |_, _, d| {
-                *counts.entry(unlabelled_key(d)).or_default() += 1
+                let d = d as usize;
+                if by_distance.len() <= d {
+                    by_distance.resize(d + 1, 0);
+                }
+                by_distance[d] += 1;
             });
+            counts.extend(
+                by_distance
+                    .iter()
+                    .enumerate()
+                    .filter(|&(_, &c)| c > 0)
+                    .map(|(d, &c)| (unlabelled_key(d as u32), c)),
+            );
         }
         Self::from_counts(counts, labelled)
     }
@@ -96,9 +107,7 @@ impl SpFeatureMap {
     /// map is empty.
     pub fn dot(&self, other: &Self) -> f64 {
         self.debug_check_kind(other);
-        let mut sum = 0.0;
-        merge(&self.entries, &other.entries, |a, b| sum += a * b);
-        sum.min(1.0)
+        sparse_dot(&self.entries, &other.entries).min(1.0)
     }
 
     /// Unnormalised kernel `⟨φ(G), φ(H)⟩` (exact: integer arithmetic, returned as f64).
@@ -155,23 +164,23 @@ impl SpFeatureMap {
     }
 }
 
-/// Sorted-merge over two key-sorted sparse vectors, calling `f` for each shared key.
+/// Sparse dot product of two key-sorted vectors by sorted merge.
+///
+/// Branch-free inner loop: keys are hashes, so "which side advances" is unpredictable and
+/// a branchy merge pays a misprediction per step. Both products are always computed and
+/// masked; the indices advance by comparison results.
 #[inline]
-pub(crate) fn merge(a: &[(u64, f64)], b: &[(u64, f64)], mut f: impl FnMut(f64, f64)) {
+pub(crate) fn sparse_dot(a: &[(u64, f64)], b: &[(u64, f64)]) -> f64 {
     let (mut i, mut j) = (0, 0);
+    let mut sum = 0.0;
     while i < a.len() && j < b.len() {
         let (ka, wa) = a[i];
         let (kb, wb) = b[j];
-        if ka == kb {
-            f(wa, wb);
-            i += 1;
-            j += 1;
-        } else if ka < kb {
-            i += 1;
-        } else {
-            j += 1;
-        }
+        sum += if ka == kb { wa * wb } else { 0.0 };
+        i += usize::from(ka <= kb);
+        j += usize::from(kb <= ka);
     }
+    sum
 }
 
 /// Sorted-merge yielding the index pair `(i, j)` of each shared key.

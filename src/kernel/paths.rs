@@ -1,7 +1,5 @@
 //! Hop-count shortest paths by breadth-first search.
 
-use std::collections::VecDeque;
-
 use super::KernelGraph;
 
 /// Marks an unreachable node in a distance row.
@@ -11,7 +9,7 @@ pub const UNREACHABLE: u32 = u32::MAX;
 #[derive(Debug, Default)]
 pub struct Bfs {
     dist: Vec<u32>,
-    queue: VecDeque<usize>,
+    queue: Vec<usize>,
 }
 
 impl Bfs {
@@ -19,15 +17,18 @@ impl Bfs {
     pub fn run(&mut self, g: &KernelGraph, source: usize) -> &[u32] {
         self.dist.clear();
         self.dist.resize(g.len(), UNREACHABLE);
+        // Each node is pushed at most once, so a Vec with a read cursor is the FIFO.
         self.queue.clear();
         self.dist[source] = 0;
-        self.queue.push_back(source);
-        while let Some(u) = self.queue.pop_front() {
+        self.queue.push(source);
+        let mut head = 0;
+        while let Some(&u) = self.queue.get(head) {
+            head += 1;
             let next = self.dist[u] + 1;
             for &v in g.out(u) {
                 if self.dist[v] == UNREACHABLE {
                     self.dist[v] = next;
-                    self.queue.push_back(v);
+                    self.queue.push(v);
                 }
             }
         }

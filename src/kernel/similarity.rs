@@ -1,7 +1,7 @@
 //! Pairwise and batch shortest-path kernels.
 
 use super::SpFeatureMap;
-use super::feature_map::merge;
+use super::feature_map::sparse_dot;
 use crate::graph::SceneGraph;
 
 /// Normalised SP kernel (cosine) of two scene graphs, undirected view; 0 when either graph
@@ -28,11 +28,11 @@ pub fn sp_kernel_batch_into(query: &SpFeatureMap, candidates: &[SpFeatureMap], o
     out.clear();
     out.reserve(candidates.len());
     let q = query.entries();
-    out.extend(candidates.iter().map(|c| {
-        let mut sum = 0.0;
-        merge(q, c.entries(), |a, b| sum += a * b);
-        sum.min(1.0)
-    }));
+    out.extend(
+        candidates
+            .iter()
+            .map(|c| sparse_dot(q, c.entries()).min(1.0)),
+    );
 }
 
 #[cfg(test)]
