@@ -73,6 +73,17 @@ fn scene_graph(seed: u64, nodes: usize, edges: usize) -> SceneGraph {
     }
 }
 
+fn merge_dot(a: &[(u64, f64)], b: &[(u64, f64)]) -> f64 {
+    let (mut i, mut j, mut sum) = (0, 0, 0.0);
+    while i < a.len() && j < b.len() {
+        let ((ka, wa), (kb, wb)) = (a[i], b[j]);
+        sum += if ka == kb { wa * wb } else { 0.0 };
+        i += usize::from(ka <= kb);
+        j += usize::from(kb <= ka);
+    }
+    sum
+}
+
 fn bench(c: &mut Criterion) {
     let a = scene_graph(1, 16, 24);
     let b = scene_graph(2, 16, 24);
@@ -87,6 +98,12 @@ fn bench(c: &mut Criterion) {
     let candidates: Vec<SpFeatureMap> = (0..1000)
         .map(|i| SpFeatureMap::from_scene_graph(&scene_graph(100 + i, 16, 24), true))
         .collect();
+    let entries: usize = candidates.iter().map(SpFeatureMap::len).sum();
+    eprintln!(
+        "query map: {} features; candidate maps: {:.1} features on average",
+        query.len(),
+        entries as f64 / candidates.len() as f64
+    );
     let mut out = Vec::with_capacity(candidates.len());
     c.bench_function("kernel/batch_1000_into", |bench| {
         bench.iter(|| {
@@ -96,6 +113,19 @@ fn bench(c: &mut Criterion) {
     });
     c.bench_function("kernel/batch_1000", |bench| {
         bench.iter(|| sp_kernel_batch(black_box(&query), black_box(&candidates)))
+    });
+    // Baseline for comparison: branch-free sorted merge per candidate.
+    c.bench_function("kernel/batch_1000_sorted_merge_baseline", |bench| {
+        bench.iter(|| {
+            out.clear();
+            let q = black_box(&query).entries();
+            out.extend(
+                black_box(&candidates)
+                    .iter()
+                    .map(|c| merge_dot(q, c.entries())),
+            );
+            black_box(out.last().copied())
+        })
     });
 }
 

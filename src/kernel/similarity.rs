@@ -1,7 +1,6 @@
 //! Pairwise and batch shortest-path kernels.
 
 use super::SpFeatureMap;
-use super::feature_map::sparse_dot;
 use crate::graph::SceneGraph;
 
 /// Normalised SP kernel (cosine) of two scene graphs, undirected view; 0 when either graph
@@ -24,15 +23,77 @@ pub fn sp_kernel_batch(query: &SpFeatureMap, candidates: &[SpFeatureMap]) -> Vec
 }
 
 /// As [`sp_kernel_batch`], writing into `out` (cleared first) so a caller can reuse it.
+///
+/// The query is loaded once into a small open-addressing table (at most 1/8 full, 32 KiB
+/// for a 16-node graph) and each candidate's entries are probed independently.
+/// A sorted merge is latency-bound (each step's loads depend on the previous comparison);
+/// independent probes pipeline. Candidate entries are visited in key order, the order the
+/// merge adds products in, so results are bit-identical to [`SpFeatureMap::dot`].
 pub fn sp_kernel_batch_into(query: &SpFeatureMap, candidates: &[SpFeatureMap], out: &mut Vec<f64>) {
     out.clear();
     out.reserve(candidates.len());
-    let q = query.entries();
-    out.extend(
-        candidates
-            .iter()
-            .map(|c| sparse_dot(q, c.entries()).min(1.0)),
-    );
+    if query.is_empty() {
+        out.resize(candidates.len(), 0.0);
+        return;
+    }
+    let table = QueryTable::new(query.entries());
+    out.extend(candidates.iter().map(|c| {
+        let mut sum = 0.0;
+        for &(k, w) in c.entries() {
+            sum += table.get(k) * w;
+        }
+        sum.min(1.0)
+    }));
+}
+
+/// Open-addressing (linear probing) map from feature key to query weight. An empty slot
+/// has weight 0 (real weights are > 0).
+struct QueryTable {
+    slots: Vec<(u64, f64)>,
+    mask: usize,
+    shift: u32,
+}
+
+impl QueryTable {
+    fn new(entries: &[(u64, f64)]) -> Self {
+        let capacity = (entries.len() * 8).next_power_of_two().max(16);
+        let mut table = Self {
+            slots: vec![(0, 0.0); capacity],
+            mask: capacity - 1,
+            shift: 64 - capacity.trailing_zeros(),
+        };
+        for &(k, w) in entries {
+            let mut i = table.slot(k);
+            while table.slots[i].1 != 0.0 {
+                i = (i + 1) & table.mask;
+            }
+            table.slots[i] = (k, w);
+        }
+        table
+    }
+
+    /// Fibonacci hashing of the (already hashed) key: the top bits select the slot.
+    #[inline]
+    fn slot(&self, key: u64) -> usize {
+        (key.wrapping_mul(0x9e37_79b9_7f4a_7c15) >> self.shift) as usize
+    }
+
+    /// The query weight of `key`, or 0.
+    ///
+    /// Hit or miss is unpredictable, so it is not branched on: the loop exits on "hit or
+    /// empty slot" (almost always true at the first probe) and the result is a select.
+    #[inline]
+    fn get(&self, key: u64) -> f64 {
+        let mut i = self.slot(key);
+        loop {
+            let (k, w) = self.slots[i];
+            let hit = k == key;
+            if hit | (w == 0.0) {
+                return if hit { w } else { 0.0 };
+            }
+            i = (i + 1) & self.mask;
+        }
+    }
 }
 
 #[cfg(test)]
@@ -202,6 +263,34 @@ mod tests {
         let pairwise: Vec<f64> = maps.iter().map(|m| maps[0].dot(m)).collect();
         assert_eq!(batch, pairwise);
         assert_eq!(batch[3], 0.0);
+    }
+
+    #[test]
+    fn batch_table_is_bit_identical_to_merge() {
+        // Dense small keys (including 0) and large strided keys force probe chains.
+        let keyset = |seed: u64, n: u64| -> Vec<(u64, u32)> {
+            (0..n)
+                .map(|i| {
+                    let k = if i % 2 == 0 {
+                        i
+                    } else {
+                        i.wrapping_mul(1 << 58) ^ seed
+                    };
+                    (k, 1 + ((i * 7 + seed) % 5) as u32)
+                })
+                .collect()
+        };
+        let query = SpFeatureMap::from_counts(keyset(3, 300), true);
+        let candidates: Vec<_> = (0..50)
+            .map(|s| SpFeatureMap::from_counts(keyset(s % 4, 10 + 7 * s), true))
+            .collect();
+        let batch = sp_kernel_batch(&query, &candidates);
+        for (c, b) in candidates.iter().zip(&batch) {
+            assert_eq!(query.dot(c), *b);
+        }
+        assert!(batch.iter().any(|&b| b > 0.5));
+        let empty = SpFeatureMap::default();
+        assert_eq!(sp_kernel_batch(&empty, &candidates), vec![0.0; 50]);
     }
 
     #[test]
