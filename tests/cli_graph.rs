@@ -181,3 +181,33 @@ fn errors_are_one_line_with_a_failing_status() {
     ));
     assert!(e.contains("frame 0"), "{e}");
 }
+
+#[test]
+fn kernel_compares_arbitrary_graphs_as_given() {
+    // Numeric labels, an edge without a relation and a self-loop: none changes a shortest
+    // path, so the pair is compared rather than refused. Labels are not normalised here.
+    let a = r#"{"nodes":[{"id":0,"label":0},{"id":1,"label":1},{"id":2,"label":"Trees"}],
+               "edges":[{"source":0,"target":1},{"source":1,"target":1},{"source":1,"target":2}]}"#;
+    let b = r#"{"nodes":[{"id":"x","label":"0"},{"id":"y","label":"1"},{"id":"z","label":"tree"}],
+               "edges":[{"source":"x","target":"y","relation":"near"},{"source":"y","target":"z","relation":"near"}]}"#;
+    let line = format!(
+        "{{\"a\":{},\"b\":{}}}\n",
+        a.replace('\n', " "),
+        b.replace('\n', " ")
+    );
+    let out = t2g(&["graph", "kernel"], &line);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).expect("JSON line");
+    // Shared features: (0,1,1) twice; "Trees" ≠ "tree", so 2 of 6 ordered pairs agree.
+    assert!(
+        (v["sp"].as_f64().expect("sp") - 2.0 / 6.0).abs() < 1e-12,
+        "{v}"
+    );
+    let unlabelled = t2g(&["graph", "kernel", "--unlabelled"], &line);
+    let v: Value = serde_json::from_slice(&unlabelled.stdout).expect("JSON line");
+    assert!((v["sp"].as_f64().expect("sp") - 1.0).abs() < 1e-12, "{v}");
+}
