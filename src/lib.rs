@@ -2,7 +2,9 @@
 
 pub mod cli;
 pub mod config;
+pub mod eval;
 pub mod graph;
 pub mod kernel;
 pub mod parse;
 pub mod place;
+pub mod traversal;
