@@ -1,9 +1,11 @@
-//! Rule-based parsing, per description, over real Street360Loc descriptions when
+//! Rule-based parsing per description, and whole-place building, over real Street360Loc descriptions when
 //! ../shared is present (else the example place).
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use serde_json::Value;
+use t2g::config::Config;
 use t2g::parse::RuleParser;
+use t2g::place::{FrameInput, PlaceBuilder};
 
 fn descriptions() -> Vec<String> {
     let path = concat!(
@@ -39,5 +41,29 @@ fn parse(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, parse);
+/// Parse + validate + normalise + merge for whole places (4 descriptions each).
+fn place(c: &mut Criterion) {
+    let builder = PlaceBuilder::from_config(&Config::default()).expect("default config");
+    let places: Vec<Vec<FrameInput>> = descriptions()
+        .chunks(4)
+        .map(|chunk| {
+            chunk
+                .iter()
+                .map(|d| FrameInput::Description {
+                    id: None,
+                    description: d.clone(),
+                })
+                .collect()
+        })
+        .collect();
+    let mut i = 0;
+    c.bench_function("place/build_4_descriptions", |b| {
+        b.iter(|| {
+            i = (i + 1) % places.len();
+            builder.build(&places[i])
+        })
+    });
+}
+
+criterion_group!(benches, parse, place);
 criterion_main!(benches);
