@@ -1,0 +1,502 @@
+//! all-MiniLM-L6-v2 through ONNX Runtime (`ort`, loaded at run time) and `tokenizers`.
+//!
+//! # What the vectors are
+//!
+//! The vectors match `SentenceTransformer("all-MiniLM-L6-v2").encode(phrases)`: the model's
+//! `modules.json` is Transformer → Pooling (mean over the attention mask) → **Normalize**, so
+//! each vector is the mask-weighted mean of `last_hidden_state` divided by its L2 norm
+//! (`max(norm, 1e-12)`, as `torch.nn.functional.normalize`). Cosine similarity is therefore
+//! a dot product. One difference from sentence-transformers: inputs are truncated at 128
+//! tokens (the `tokenizer.json` setting) rather than its `max_seq_length` of 256, which only
+//! matters for phrases longer than ~100 words.
+//!
+//! # Batching
+//!
+//! Phrases are tokenised one by one (no padding) and run in chunks of
+//! [`OnnxOptions::batch_size`] (32), each chunk padded to its longest sequence (not to 128);
+//! padded positions have attention mask 0 and are left out of the mean, so a phrase's vector
+//! does not depend on the batch it is in (up to float rounding, < 1e-5).
+//!
+//! # Speed: the int8 weights
+//!
+//! `model.onnx` stores its weights as int8 and rebuilds them with `Cast * scale` in the graph.
+//! With graph optimisation disabled ONNX Runtime redoes that on every run (~30 ms for one
+//! phrase); at any optimisation level from `Level1` up its constant folding evaluates it once
+//! when the session is built, so the per-call cost disappears. This encoder always uses
+//! [`GraphOptimizationLevel::All`]. `scripts/setup-models.sh --fp32` writes the folded model
+//! (`model-fp32.onnx`, identical outputs) for a faster session load; `manifest.json` then names
+//! it.
+
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use ort::environment::Environment;
+use ort::session::Session;
+use ort::session::builder::GraphOptimizationLevel;
+use ort::value::Tensor;
+use tokenizers::{Tokenizer, TruncationParams};
+
+use super::{EncodeError, PhraseEncoder};
+
+/// Where `scripts/setup-models.sh` installs the encoder, relative to the repository.
+pub const DEFAULT_MODELS_DIR: &str = "models/encoder";
+/// The ONNX Runtime library file the set-up script installs in the models directory.
+pub const DEFAULT_ORT_LIBRARY: &str = "libonnxruntime.so.1.32.0";
+/// Environment variable that overrides the ONNX Runtime library path.
+pub const ORT_DYLIB_ENV: &str = "ORT_DYLIB_PATH";
+/// The id of the installed encoder when `manifest.json` does not name one.
+pub const DEFAULT_ENCODER_ID: &str = "all-MiniLM-L6-v2-int8";
+/// all-MiniLM-L6-v2's embedding size.
+pub const MINILM_DIM: usize = 384;
+
+/// Options of [`OnnxPhraseEncoder::load_with`].
+#[derive(Debug, Clone)]
+pub struct OnnxOptions {
+    /// The ONNX Runtime library; `None`: `$ORT_DYLIB_PATH`, else the `ort_library` of
+    /// `manifest.json` (default [`DEFAULT_ORT_LIBRARY`]) in the models directory.
+    pub ort_dylib: Option<PathBuf>,
+    /// ONNX Runtime intra-op threads (≥ 1).
+    pub threads: usize,
+    /// The dimension the model must produce (checked once at load with a probe phrase);
+    /// `None`: the `dim` of `manifest.json`, else [`MINILM_DIM`].
+    pub expected_dim: Option<usize>,
+    /// The model file in the models directory; `None`: the `model` of `manifest.json`, else
+    /// `model.onnx`.
+    pub model_file: Option<String>,
+    /// Phrases per ONNX Runtime call.
+    pub batch_size: usize,
+    /// Truncation length in tokens, [CLS] and [SEP] included.
+    pub max_tokens: usize,
+    /// Let idle ONNX Runtime worker threads spin (faster back-to-back calls, but burns CPU
+    /// that a busy 2-core server needs elsewhere). Off by default.
+    pub spin: bool,
+    /// ONNX Runtime graph optimisation (constant folding, fusions). On by default; off only to
+    /// measure what it saves (with the int8 model, the weights are then dequantised on every
+    /// call).
+    pub optimize: bool,
+}
+
+impl Default for OnnxOptions {
+    fn default() -> Self {
+        Self {
+            ort_dylib: None,
+            threads: 2,
+            expected_dim: None,
+            model_file: None,
+            batch_size: 32,
+            max_tokens: 128,
+            spin: false,
+            optimize: true,
+        }
+    }
+}
+
+/// What `manifest.json` says (every field optional).
+#[derive(Debug, Default, serde::Deserialize)]
+struct Manifest {
+    encoder_id: Option<String>,
+    dim: Option<usize>,
+    model: Option<String>,
+    tokenizer: Option<String>,
+    ort_library: Option<String>,
+}
+
+/// The sentence encoder all-MiniLM-L6-v2 run by ONNX Runtime on the CPU.
+pub struct OnnxPhraseEncoder {
+    id: String,
+    dim: usize,
+    model_path: PathBuf,
+    tokenizer: Tokenizer,
+    session: Mutex<Session>,
+    has_token_type_ids: bool,
+    output_name: String,
+    batch_size: usize,
+}
+
+impl std::fmt::Debug for OnnxPhraseEncoder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("OnnxPhraseEncoder")
+            .field("id", &self.id)
+            .field("dim", &self.dim)
+            .field("model_path", &self.model_path)
+            .field("batch_size", &self.batch_size)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The process's ONNX Runtime environment: the library can be loaded only once per process.
+static ENVIRONMENT: Mutex<Option<(PathBuf, Environment)>> = Mutex::new(None);
+
+fn environment(lib: &Path) -> Result<Environment, EncodeError> {
+    if !lib.is_file() {
+        return Err(EncodeError::MissingFile {
+            what: "ONNX Runtime library",
+            path: lib.to_path_buf(),
+        });
+    }
+    let mut slot = ENVIRONMENT.lock().unwrap_or_else(|p| p.into_inner());
+    if let Some((loaded, env)) = slot.as_ref() {
+        if loaded != lib {
+            tracing::warn!(
+                loaded = %loaded.display(),
+                requested = %lib.display(),
+                "ONNX Runtime is already loaded in this process; using the loaded library"
+            );
+        }
+        return Ok(env.clone());
+    }
+    let runtime = |reason: String| EncodeError::Runtime {
+        path: lib.to_path_buf(),
+        reason,
+    };
+    let env = ort::init_from(lib)
+        .map_err(|e| runtime(e.to_string()))?
+        .with_name("t2g-encoder")
+        .build()
+        .map_err(|e| runtime(e.to_string()))?;
+    *slot = Some((lib.to_path_buf(), env.clone()));
+    Ok(env)
+}
+
+impl OnnxPhraseEncoder {
+    /// Loads the encoder installed by `scripts/setup-models.sh` in `dir` (normally
+    /// [`DEFAULT_MODELS_DIR`]), with ONNX Runtime from `ort_dylib` (else `$ORT_DYLIB_PATH`,
+    /// else `dir/libonnxruntime.so.1.32.0`) on `threads` intra-op threads.
+    ///
+    /// Fails, naming the path, when a file is missing or unreadable, and when a probe phrase
+    /// does not give a vector of the expected dimension (384).
+    pub fn load(dir: &Path, ort_dylib: Option<&Path>, threads: usize) -> Result<Self, EncodeError> {
+        Self::load_with(
+            dir,
+            &OnnxOptions {
+                ort_dylib: ort_dylib.map(Path::to_path_buf),
+                threads,
+                ..OnnxOptions::default()
+            },
+        )
+    }
+
+    /// As [`load`](Self::load), requiring `expected_dim`-d output.
+    pub fn load_with_expected_dim(
+        dir: &Path,
+        ort_dylib: Option<&Path>,
+        threads: usize,
+        expected_dim: usize,
+    ) -> Result<Self, EncodeError> {
+        Self::load_with(
+            dir,
+            &OnnxOptions {
+                ort_dylib: ort_dylib.map(Path::to_path_buf),
+                threads,
+                expected_dim: Some(expected_dim),
+                ..OnnxOptions::default()
+            },
+        )
+    }
+
+    /// Loads with every option spelled out.
+    pub fn load_with(dir: &Path, opts: &OnnxOptions) -> Result<Self, EncodeError> {
+        let manifest = read_manifest(dir)?;
+        let model_path = dir.join(
+            opts.model_file
+                .as_deref()
+                .or(manifest.model.as_deref())
+                .unwrap_or("model.onnx"),
+        );
+        let tokenizer_path = dir.join(manifest.tokenizer.as_deref().unwrap_or("tokenizer.json"));
+        if !model_path.is_file() {
+            return Err(EncodeError::MissingFile {
+                what: "encoder model",
+                path: model_path,
+            });
+        }
+        if !tokenizer_path.is_file() {
+            return Err(EncodeError::MissingFile {
+                what: "encoder tokenizer",
+                path: tokenizer_path,
+            });
+        }
+        let lib = match &opts.ort_dylib {
+            Some(p) => p.clone(),
+            None => match std::env::var_os(ORT_DYLIB_ENV) {
+                Some(p) if !p.is_empty() => PathBuf::from(p),
+                _ => dir.join(
+                    manifest
+                        .ort_library
+                        .as_deref()
+                        .unwrap_or(DEFAULT_ORT_LIBRARY),
+                ),
+            },
+        };
+        let expected_dim = opts.expected_dim.or(manifest.dim).unwrap_or(MINILM_DIM);
+
+        let tokenizer = load_tokenizer(&tokenizer_path, opts.max_tokens)?;
+        let env = environment(&lib)?;
+        let session = build_session(&env, &model_path, opts)?;
+
+        let input_names: Vec<&str> = session.inputs().iter().map(|i| i.name()).collect();
+        for required in ["input_ids", "attention_mask"] {
+            if !input_names.contains(&required) {
+                return Err(EncodeError::Model {
+                    path: model_path,
+                    reason: format!("no input named `{required}` (inputs: {input_names:?})"),
+                });
+            }
+        }
+        let has_token_type_ids = input_names.contains(&"token_type_ids");
+        let output_name = session
+            .outputs()
+            .iter()
+            .map(|o| o.name())
+            .find(|n| *n == "last_hidden_state")
+            .or_else(|| session.outputs().first().map(|o| o.name()))
+            .ok_or_else(|| EncodeError::Model {
+                path: model_path.clone(),
+                reason: "the model has no outputs".into(),
+            })?
+            .to_owned();
+
+        let mut encoder = Self {
+            id: manifest
+                .encoder_id
+                .unwrap_or_else(|| DEFAULT_ENCODER_ID.to_owned()),
+            dim: expected_dim,
+            model_path,
+            tokenizer,
+            session: Mutex::new(session),
+            has_token_type_ids,
+            output_name,
+            batch_size: opts.batch_size.max(1),
+        };
+        // Probe once, so that a wrong model fails here and not in the middle of a request.
+        let (hidden, _) =
+            encoder
+                .run_chunk(&["red brick building"])
+                .map_err(|e| EncodeError::Model {
+                    path: encoder.model_path.clone(),
+                    reason: format!("probe run failed: {e}"),
+                })?;
+        if hidden != expected_dim {
+            return Err(EncodeError::DimensionMismatch {
+                model: std::mem::take(&mut encoder.model_path),
+                expected: expected_dim,
+                actual: hidden,
+            });
+        }
+        tracing::info!(
+            id = %encoder.id,
+            model = %encoder.model_path.display(),
+            runtime = %lib.display(),
+            threads = opts.threads,
+            "phrase encoder loaded"
+        );
+        Ok(encoder)
+    }
+
+    /// The model file in use.
+    pub fn model_path(&self) -> &Path {
+        &self.model_path
+    }
+
+    /// Runs one chunk; returns the hidden size and the pooled, normalised vectors.
+    fn run_chunk(&self, phrases: &[&str]) -> Result<(usize, Vec<Vec<f32>>), EncodeError> {
+        let encodings = phrases
+            .iter()
+            .map(|p| self.tokenizer.encode(*p, true))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| EncodeError::Tokenize(e.to_string()))?;
+        let batch = encodings.len();
+        let seq = encodings
+            .iter()
+            .map(|e| e.get_ids().len())
+            .max()
+            .unwrap_or(0)
+            .max(1);
+        let mut ids = vec![0i64; batch * seq];
+        let mut mask = vec![0i64; batch * seq];
+        let mut types = vec![0i64; batch * seq];
+        for (row, enc) in encodings.iter().enumerate() {
+            let base = row * seq;
+            for (j, ((&id, &m), &t)) in enc
+                .get_ids()
+                .iter()
+                .zip(enc.get_attention_mask())
+                .zip(enc.get_type_ids())
+                .enumerate()
+            {
+                ids[base + j] = i64::from(id);
+                mask[base + j] = i64::from(m);
+                types[base + j] = i64::from(t);
+            }
+        }
+        let shape = [batch, seq];
+        let inference = |e: ort::Error| EncodeError::Inference(e.to_string());
+        let ids_t = Tensor::from_array((shape, ids)).map_err(inference)?;
+        let mask_t = Tensor::from_array((shape, mask.clone())).map_err(inference)?;
+        let mut session = self.session.lock().unwrap_or_else(|p| p.into_inner());
+        let outputs = if self.has_token_type_ids {
+            let types_t = Tensor::from_array((shape, types)).map_err(inference)?;
+            session.run(ort::inputs![
+                "input_ids" => ids_t,
+                "attention_mask" => mask_t,
+                "token_type_ids" => types_t,
+            ])
+        } else {
+            session.run(ort::inputs![
+                "input_ids" => ids_t,
+                "attention_mask" => mask_t,
+            ])
+        }
+        .map_err(inference)?;
+        let value = outputs
+            .get(&self.output_name)
+            .ok_or_else(|| EncodeError::Output(format!("no output `{}`", self.output_name)))?;
+        let (out_shape, data) = value
+            .try_extract_tensor::<f32>()
+            .map_err(|e| EncodeError::Output(e.to_string()))?;
+        let dims: Vec<i64> = out_shape.to_vec();
+        if dims.len() != 3 || dims[0] as usize != batch || dims[1] as usize != seq {
+            return Err(EncodeError::Output(format!(
+                "expected a [{batch}, {seq}, hidden] tensor, got {dims:?}"
+            )));
+        }
+        let hidden = dims[2] as usize;
+        Ok((hidden, mean_pool_normalize(data, &mask, batch, seq, hidden)))
+    }
+}
+
+/// sentence-transformers' mean pooling (sum of masked token vectors / max(mask count, 1e-9))
+/// followed by L2 normalisation (`x / max(‖x‖, 1e-12)`).
+fn mean_pool_normalize(
+    data: &[f32],
+    mask: &[i64],
+    batch: usize,
+    seq: usize,
+    hidden: usize,
+) -> Vec<Vec<f32>> {
+    (0..batch)
+        .map(|b| {
+            let mut v = vec![0f32; hidden];
+            let mut count = 0f32;
+            for t in 0..seq {
+                if mask[b * seq + t] == 0 {
+                    continue;
+                }
+                count += 1.0;
+                let row = &data[(b * seq + t) * hidden..(b * seq + t + 1) * hidden];
+                for (acc, x) in v.iter_mut().zip(row) {
+                    *acc += x;
+                }
+            }
+            let count = count.max(1e-9);
+            v.iter_mut().for_each(|x| *x /= count);
+            let norm = v.iter().map(|x| x * x).sum::<f32>().sqrt().max(1e-12);
+            v.iter_mut().for_each(|x| *x /= norm);
+            v
+        })
+        .collect()
+}
+
+fn read_manifest(dir: &Path) -> Result<Manifest, EncodeError> {
+    let path = dir.join("manifest.json");
+    match std::fs::read_to_string(&path) {
+        Ok(text) => serde_json::from_str(&text).map_err(|e| EncodeError::Manifest {
+            path,
+            reason: e.to_string(),
+        }),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Manifest::default()),
+        Err(e) => Err(EncodeError::Manifest {
+            path,
+            reason: e.to_string(),
+        }),
+    }
+}
+
+fn load_tokenizer(path: &Path, max_tokens: usize) -> Result<Tokenizer, EncodeError> {
+    let err = |reason: String| EncodeError::Tokenizer {
+        path: path.to_path_buf(),
+        reason,
+    };
+    let mut tokenizer = Tokenizer::from_file(path).map_err(|e| err(e.to_string()))?;
+    // tokenizer.json pads every input to 128: padding is done per chunk here instead.
+    tokenizer.with_padding(None);
+    tokenizer
+        .with_truncation(Some(TruncationParams {
+            max_length: max_tokens.max(2),
+            ..TruncationParams::default()
+        }))
+        .map_err(|e| err(e.to_string()))?;
+    Ok(tokenizer)
+}
+
+fn build_session(
+    env: &Environment,
+    model: &Path,
+    opts: &OnnxOptions,
+) -> Result<Session, EncodeError> {
+    let err = |reason: String| EncodeError::Model {
+        path: model.to_path_buf(),
+        reason,
+    };
+    Session::builder(env)
+        .map_err(|e| err(e.to_string()))?
+        .with_optimization_level(if opts.optimize {
+            GraphOptimizationLevel::All
+        } else {
+            GraphOptimizationLevel::Disable
+        })
+        .map_err(|e| err(e.to_string()))?
+        .with_intra_threads(opts.threads.max(1))
+        .map_err(|e| err(e.to_string()))?
+        .with_inter_threads(1)
+        .map_err(|e| err(e.to_string()))?
+        .with_intra_op_spinning(opts.spin)
+        .map_err(|e| err(e.to_string()))?
+        .commit_from_file(model)
+        .map_err(|e| err(e.to_string()))
+}
+
+impl PhraseEncoder for OnnxPhraseEncoder {
+    fn id(&self) -> &str {
+        &self.id
+    }
+
+    fn dim(&self) -> usize {
+        self.dim
+    }
+
+    fn encode(&self, phrases: &[&str]) -> Result<Vec<Vec<f32>>, EncodeError> {
+        let mut out = Vec::with_capacity(phrases.len());
+        for chunk in phrases.chunks(self.batch_size) {
+            let (hidden, vectors) = self.run_chunk(chunk)?;
+            if hidden != self.dim {
+                return Err(EncodeError::Output(format!(
+                    "model returned {hidden}-d vectors, expected {}",
+                    self.dim
+                )));
+            }
+            out.extend(vectors);
+        }
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pooling_ignores_padding_and_normalises() {
+        // batch 2, seq 3, hidden 2; row 1 has one padded position holding garbage.
+        let data = [
+            1.0, 0.0, 3.0, 0.0, 2.0, 0.0, // row 0
+            0.0, 3.0, 0.0, 1.0, 100.0, -100.0, // row 1
+        ];
+        let mask = [1, 1, 1, 1, 1, 0];
+        let v = mean_pool_normalize(&data, &mask, 2, 3, 2);
+        assert_eq!(v, vec![vec![1.0, 0.0], vec![0.0, 1.0]]);
+        // An all-zero mean stays zero (no NaN).
+        let z = mean_pool_normalize(&[0.0, 0.0], &[1], 1, 1, 2);
+        assert_eq!(z, vec![vec![0.0, 0.0]]);
+    }
+}
