@@ -2,11 +2,11 @@
 //! Criterion's throughput line gives phrases/s; time per phrase = batch time / 32.
 //!
 //! Needs `scripts/setup-models.sh`. Also measures `model-fp32.onnx` when it is there
-//! (`scripts/setup-models.sh --fp32`) and, with `T2G_BENCH_UNOPTIMIZED=1`, the int8 model with
-//! graph optimisation off (weights dequantised on every call).
+//! (`scripts/setup-models.sh --fp32`) and, with `T2G_BENCH_ALL=1`, the int8 model with thread
+//! spinning off and with graph optimisation off (weights dequantised on every call).
 
 use std::path::Path;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use t2g::encode::{OnnxOptions, OnnxPhraseEncoder, PhraseEncoder};
@@ -53,33 +53,78 @@ fn encoder(c: &mut Criterion) {
         "the encoder benchmark needs {}: run scripts/setup-models.sh first",
         dir.display()
     );
-    let mut variants: Vec<(&str, Option<&str>, bool)> = vec![("int8", Some("model.onnx"), true)];
+    // (name, model file, graph optimisation, thread spinning)
+    let mut variants = vec![("int8", "model.onnx", true, true)];
     if dir.join("model-fp32.onnx").is_file() {
-        variants.push(("fp32", Some("model-fp32.onnx"), true));
+        variants.push(("fp32", "model-fp32.onnx", true, true));
     }
-    if std::env::var_os("T2G_BENCH_UNOPTIMIZED").is_some() {
-        variants.push(("int8-unoptimized", Some("model.onnx"), false));
+    if std::env::var_os("T2G_BENCH_ALL").is_some() {
+        variants.push(("int8-nospin", "model.onnx", true, false));
+        variants.push(("int8-unoptimized", "model.onnx", false, true));
     }
     let mut group = c.benchmark_group("encode_batch32");
     group
         .throughput(Throughput::Elements(PHRASES.len() as u64))
         .sample_size(20)
         .measurement_time(Duration::from_secs(8));
-    for (name, model, optimize) in variants {
+    for (name, model, optimize, spin) in variants {
         for threads in [1, 2] {
             let opts = OnnxOptions {
                 threads,
-                model_file: model.map(String::from),
+                model_file: Some(model.to_owned()),
                 optimize,
+                spin,
                 ..OnnxOptions::default()
             };
             let e = OnnxPhraseEncoder::load_with(&dir, &opts).expect("load encoder");
-            group.bench_function(format!("{name}/threads={threads}"), |b| {
-                b.iter(|| e.encode(&PHRASES).expect("encode"))
-            });
+            let id = format!("{name}/threads={threads}");
+            group.bench_function(&id, |b| b.iter(|| e.encode(&PHRASES).expect("encode")));
+            if bench_mode() {
+                cpu_time_per_phrase(&id, &e);
+            }
         }
     }
     group.finish();
+}
+
+/// True under `cargo bench` (criterion's `--bench`), false in `cargo test`'s smoke run.
+fn bench_mode() -> bool {
+    std::env::args().any(|a| a == "--bench")
+}
+
+/// Process CPU time (user + system) from /proc/self/stat, in seconds (Linux).
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0) // USER_HZ
+}
+
+/// Over 60 batches: median and minimum wall time per phrase, and CPU time per phrase. On a
+/// machine shared with other work the minimum approaches the uncontended speed and the CPU
+/// time shows the work done; the median includes waiting for a core.
+fn cpu_time_per_phrase(id: &str, e: &OnnxPhraseEncoder) {
+    let n = 60;
+    let Some(c0) = cpu_seconds() else {
+        return;
+    };
+    let mut walls: Vec<f64> = (0..n)
+        .map(|_| {
+            let t = Instant::now();
+            e.encode(&PHRASES).expect("encode");
+            t.elapsed().as_secs_f64()
+        })
+        .collect();
+    let cpu = cpu_seconds().unwrap_or(c0) - c0;
+    walls.sort_by(f64::total_cmp);
+    let per = PHRASES.len() as f64;
+    println!(
+        "{id}: per phrase (batch of 32): median {:.3} ms, min {:.3} ms wall; {:.3} ms CPU (all threads)",
+        walls[n / 2] * 1e3 / per,
+        walls[0] * 1e3 / per,
+        cpu * 1e3 / (per * n as f64)
+    );
 }
 
 criterion_group!(benches, encoder);

@@ -34,7 +34,7 @@ use ort::environment::Environment;
 use ort::session::Session;
 use ort::session::builder::GraphOptimizationLevel;
 use ort::value::Tensor;
-use tokenizers::{Tokenizer, TruncationParams};
+use tokenizers::{Encoding, Tokenizer, TruncationParams};
 
 use super::{EncodeError, PhraseEncoder};
 
@@ -67,8 +67,9 @@ pub struct OnnxOptions {
     pub batch_size: usize,
     /// Truncation length in tokens, [CLS] and [SEP] included.
     pub max_tokens: usize,
-    /// Let idle ONNX Runtime worker threads spin (faster back-to-back calls, but burns CPU
-    /// that a busy 2-core server needs elsewhere). Off by default.
+    /// Let idle ONNX Runtime worker threads spin briefly before sleeping (ONNX Runtime's
+    /// default). On by default: with it off, waking the worker for each of the graph's
+    /// parallel sections makes 2 threads no faster than 1.
     pub spin: bool,
     /// ONNX Runtime graph optimisation (constant folding, fusions). On by default; off only to
     /// measure what it saves (with the int8 model, the weights are then dequantised on every
@@ -85,7 +86,7 @@ impl Default for OnnxOptions {
             model_file: None,
             batch_size: 32,
             max_tokens: 128,
-            spin: false,
+            spin: true,
             optimize: true,
         }
     }
@@ -298,13 +299,25 @@ impl OnnxPhraseEncoder {
         &self.model_path
     }
 
-    /// Runs one chunk; returns the hidden size and the pooled, normalised vectors.
-    fn run_chunk(&self, phrases: &[&str]) -> Result<(usize, Vec<Vec<f32>>), EncodeError> {
-        let encodings = phrases
+    fn tokenize(&self, phrases: &[&str]) -> Result<Vec<Encoding>, EncodeError> {
+        phrases
             .iter()
             .map(|p| self.tokenizer.encode(*p, true))
             .collect::<Result<Vec<_>, _>>()
-            .map_err(|e| EncodeError::Tokenize(e.to_string()))?;
+            .map_err(|e| EncodeError::Tokenize(e.to_string()))
+    }
+
+    /// Runs one chunk of phrases; returns the hidden size and the pooled, normalised vectors.
+    fn run_chunk(&self, phrases: &[&str]) -> Result<(usize, Vec<Vec<f32>>), EncodeError> {
+        let encodings = self.tokenize(phrases)?;
+        self.run_encodings(&encodings.iter().collect::<Vec<_>>())
+    }
+
+    /// Runs one chunk of tokenised phrases, padded to the longest.
+    fn run_encodings(
+        &self,
+        encodings: &[&Encoding],
+    ) -> Result<(usize, Vec<Vec<f32>>), EncodeError> {
         let batch = encodings.len();
         let seq = encodings
             .iter()
@@ -363,6 +376,38 @@ impl OnnxPhraseEncoder {
         let hidden = dims[2] as usize;
         Ok((hidden, mean_pool_normalize(data, &mask, batch, seq, hidden)))
     }
+}
+
+/// The cost of one extra ONNX Runtime call, in padded tokens (measured: a call costs about as
+/// much as a dozen tokens of compute).
+const RUN_OVERHEAD_TOKENS: usize = 12;
+
+/// Cuts ascending sequence lengths into consecutive chunks of at most `max_batch` that minimise
+/// Σ (chunk size × longest in chunk + [`RUN_OVERHEAD_TOKENS`]): padded compute plus per-call
+/// overhead. A batch of 32 with lengths 4..10 typically becomes 2–3 chunks of similar lengths.
+fn length_groups(lens: &[usize], max_batch: usize) -> Vec<std::ops::Range<usize>> {
+    let n = lens.len();
+    let max_batch = max_batch.max(1);
+    let mut best = vec![usize::MAX; n + 1];
+    let mut cut = vec![0usize; n + 1];
+    best[0] = 0;
+    for j in 1..=n {
+        for i in j.saturating_sub(max_batch)..j {
+            let cost = best[i] + (j - i) * lens[j - 1] + RUN_OVERHEAD_TOKENS;
+            if cost < best[j] {
+                best[j] = cost;
+                cut[j] = i;
+            }
+        }
+    }
+    let mut groups = Vec::new();
+    let mut j = n;
+    while j > 0 {
+        groups.push(cut[j]..j);
+        j = cut[j];
+    }
+    groups.reverse();
+    groups
 }
 
 /// sentence-transformers' mean pooling (sum of masked token vectors / max(mask count, 1e-9))
@@ -466,16 +511,30 @@ impl PhraseEncoder for OnnxPhraseEncoder {
     }
 
     fn encode(&self, phrases: &[&str]) -> Result<Vec<Vec<f32>>, EncodeError> {
-        let mut out = Vec::with_capacity(phrases.len());
-        for chunk in phrases.chunks(self.batch_size) {
-            let (hidden, vectors) = self.run_chunk(chunk)?;
+        let encodings = self.tokenize(phrases)?;
+        // Shortest first, then cut into chunks that waste the least on padding.
+        let mut order: Vec<usize> = (0..encodings.len()).collect();
+        order.sort_by_key(|&i| encodings[i].get_ids().len());
+        let lens: Vec<usize> = order
+            .iter()
+            .map(|&i| encodings[i].get_ids().len())
+            .collect();
+        let mut out: Vec<Vec<f32>> = vec![Vec::new(); phrases.len()];
+        for range in length_groups(&lens, self.batch_size) {
+            let chunk: Vec<&Encoding> = order[range.clone()]
+                .iter()
+                .map(|&i| &encodings[i])
+                .collect();
+            let (hidden, vectors) = self.run_encodings(&chunk)?;
             if hidden != self.dim {
                 return Err(EncodeError::Output(format!(
                     "model returned {hidden}-d vectors, expected {}",
                     self.dim
                 )));
             }
-            out.extend(vectors);
+            for (&i, v) in order[range].iter().zip(vectors) {
+                out[i] = v;
+            }
         }
         Ok(out)
     }
@@ -498,5 +557,20 @@ mod tests {
         // An all-zero mean stays zero (no NaN).
         let z = mean_pool_normalize(&[0.0, 0.0], &[1], 1, 1, 2);
         assert_eq!(z, vec![vec![0.0, 0.0]]);
+    }
+
+    #[test]
+    fn length_groups_cover_everything_in_order() {
+        assert!(length_groups(&[], 32).is_empty());
+        let lens = [4, 4, 4, 4, 4, 4, 4, 4, 5, 5, 5, 5, 5, 5, 6, 6, 9, 9, 30];
+        let groups = length_groups(&lens, 32);
+        let flat: Vec<usize> = groups.iter().flat_map(|r| r.clone()).collect();
+        assert_eq!(flat, (0..lens.len()).collect::<Vec<_>>());
+        assert!(groups.len() > 1, "{groups:?}");
+        // The long phrase does not pad the short ones.
+        assert_eq!(groups.last().unwrap().clone(), 18..19);
+        // Equal lengths stay in one chunk, and chunks respect the size limit.
+        assert_eq!(length_groups(&[5; 40], 32).len(), 2);
+        assert!(length_groups(&[5; 40], 32).iter().all(|r| r.len() <= 32));
     }
 }
