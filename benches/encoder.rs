@@ -3,7 +3,7 @@
 //!
 //! Needs `scripts/setup-models.sh`. Also measures `model-fp32.onnx` when it is there
 //! (`scripts/setup-models.sh --fp32`) and, with `T2G_BENCH_ALL=1`, the int8 model with thread
-//! spinning off and with graph optimisation off (weights dequantised on every call).
+//! spinning on and with graph optimisation off (weights dequantised on every call).
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -54,13 +54,13 @@ fn encoder(c: &mut Criterion) {
         dir.display()
     );
     // (name, model file, graph optimisation, thread spinning)
-    let mut variants = vec![("int8", "model.onnx", true, true)];
+    let mut variants = vec![("int8", "model.onnx", true, false)];
     if dir.join("model-fp32.onnx").is_file() {
-        variants.push(("fp32", "model-fp32.onnx", true, true));
+        variants.push(("fp32", "model-fp32.onnx", true, false));
     }
     if std::env::var_os("T2G_BENCH_ALL").is_some() {
-        variants.push(("int8-nospin", "model.onnx", true, false));
-        variants.push(("int8-unoptimized", "model.onnx", false, true));
+        variants.push(("int8-spin", "model.onnx", true, true));
+        variants.push(("int8-unoptimized", "model.onnx", false, false));
     }
     let mut group = c.benchmark_group("encode_batch32");
     group

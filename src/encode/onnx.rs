@@ -12,20 +12,23 @@
 //!
 //! # Batching
 //!
-//! Phrases are tokenised one by one (no padding) and run in chunks of
-//! [`OnnxOptions::batch_size`] (32), each chunk padded to its longest sequence (not to 128);
-//! padded positions have attention mask 0 and are left out of the mean, so a phrase's vector
-//! does not depend on the batch it is in (up to float rounding, < 1e-5).
+//! Phrases are tokenised one by one (no padding; truncation at 128 tokens), sorted by length,
+//! and cut into chunks of at most [`OnnxOptions::batch_size`] (32) that minimise padded tokens
+//! plus a per-call overhead; each chunk is padded to its own longest sequence (not to 128).
+//! Padded positions have attention mask 0 and are left out of the mean, so a phrase's vector
+//! does not depend on the batch it is in (< 1e-5, tested), and results come back in input
+//! order.
 //!
 //! # Speed: the int8 weights
 //!
 //! `model.onnx` stores its weights as int8 and rebuilds them with `Cast * scale` in the graph.
-//! With graph optimisation disabled ONNX Runtime redoes that on every run (~30 ms for one
-//! phrase); at any optimisation level from `Level1` up its constant folding evaluates it once
-//! when the session is built, so the per-call cost disappears. This encoder always uses
-//! [`GraphOptimizationLevel::All`]. `scripts/setup-models.sh --fp32` writes the folded model
-//! (`model-fp32.onnx`, identical outputs) for a faster session load; `manifest.json` then names
-//! it.
+//! With graph optimisation disabled ONNX Runtime redoes that on every run (measured: ~30 ms for
+//! one phrase, 3.1 vs 1.3 ms per phrase in batches of 32); from optimisation `Level1` up its
+//! constant folding evaluates it once when the session is built, so the per-call cost
+//! disappears. This encoder always uses [`GraphOptimizationLevel::All`]. The compute itself is
+//! fp32 either way. `scripts/setup-models.sh --fp32` writes the folded model
+//! (`model-fp32.onnx`, bit-identical outputs) which only shortens session load (~0.6 → ~0.3 s);
+//! `manifest.json` then names it.
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -67,9 +70,10 @@ pub struct OnnxOptions {
     pub batch_size: usize,
     /// Truncation length in tokens, [CLS] and [SEP] included.
     pub max_tokens: usize,
-    /// Let idle ONNX Runtime worker threads spin briefly before sleeping (ONNX Runtime's
-    /// default). On by default: with it off, waking the worker for each of the graph's
-    /// parallel sections makes 2 threads no faster than 1.
+    /// Let idle ONNX Runtime worker threads spin briefly before sleeping (ONNX Runtime's own
+    /// default). Off by default: on a 2-core machine shared with other work, spinning workers
+    /// fight for the busy core (measured: a batch of 32 on 2 threads took 185 ms with spinning,
+    /// 67 ms without). Turn it on for a dedicated machine.
     pub spin: bool,
     /// ONNX Runtime graph optimisation (constant folding, fusions). On by default; off only to
     /// measure what it saves (with the int8 model, the weights are then dequantised on every
@@ -86,7 +90,7 @@ impl Default for OnnxOptions {
             model_file: None,
             batch_size: 32,
             max_tokens: 128,
-            spin: true,
+            spin: false,
             optimize: true,
         }
     }
