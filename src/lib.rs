@@ -2,6 +2,7 @@
 
 pub mod cli;
 pub mod config;
+pub mod encode;
 pub mod graph;
 pub mod kernel;
 pub mod parse;

@@ -1,0 +1,268 @@
+//! One `GATConv` layer with edge features (PyTorch Geometric semantics).
+
+use candle_core::{D, DType, Device, Tensor};
+use candle_nn::VarBuilder;
+use rand::Rng;
+
+use super::{GatError, Result};
+
+/// Message edges of a (batched) graph with one self-loop per node appended.
+///
+/// Edges `0..E` are the input edges, `E..E+N` the self-loops of nodes `0..N`; a self-loop's
+/// attribute is the mean of the node's incoming edge attributes (0 if it has none), PyG's
+/// `add_self_loops(fill_value="mean")`.
+#[derive(Debug, Clone)]
+pub struct Adjacency {
+    num_nodes: usize,
+    src: Vec<u32>,
+    dst: Vec<u32>,
+    src_t: Tensor,
+    dst_t: Tensor,
+    edge_attr: Tensor,
+}
+
+impl Adjacency {
+    /// `src`/`dst` are the input edges (`src → dst`, no self-loops), `edge_attr` is `[E, edge_dim]`.
+    pub fn with_self_loops(
+        num_nodes: usize,
+        src: &[u32],
+        dst: &[u32],
+        edge_attr: &Tensor,
+    ) -> Result<Self> {
+        let e = src.len();
+        let (rows, edge_dim) = edge_attr.dims2()?;
+        if dst.len() != e || rows != e {
+            return Err(GatError::InvalidInput(format!(
+                "{e} sources, {} targets, {rows} edge attributes",
+                dst.len()
+            )));
+        }
+        if let Some(&i) = src.iter().chain(dst).find(|&&i| i as usize >= num_nodes) {
+            return Err(GatError::InvalidInput(format!(
+                "edge endpoint {i} out of range ({num_nodes} nodes)"
+            )));
+        }
+        let device = edge_attr.device();
+        let dtype = edge_attr.dtype();
+        let mut in_degree = vec![0u32; num_nodes];
+        for &t in dst {
+            in_degree[t as usize] += 1;
+        }
+        let loop_attr = if e == 0 {
+            Tensor::zeros((num_nodes, edge_dim), dtype, device)?
+        } else {
+            let dst_t = Tensor::from_slice(dst, e, device)?;
+            let sums = Tensor::zeros((num_nodes, edge_dim), dtype, device)?
+                .index_add(&dst_t, edge_attr, 0)?;
+            let inv: Vec<f64> = in_degree
+                .iter()
+                .map(|&d| 1.0 / f64::from(d.max(1)))
+                .collect();
+            let inv = Tensor::from_vec(inv, (num_nodes, 1), device)?.to_dtype(dtype)?;
+            sums.broadcast_mul(&inv)?
+        };
+        let mut all_src = src.to_vec();
+        let mut all_dst = dst.to_vec();
+        let loops = 0..u32::try_from(num_nodes)
+            .map_err(|_| GatError::InvalidInput("too many nodes for u32 indices".into()))?;
+        all_src.extend(loops.clone());
+        all_dst.extend(loops);
+        let edge_attr = if e == 0 {
+            loop_attr
+        } else {
+            Tensor::cat(&[edge_attr, &loop_attr], 0)?
+        };
+        Ok(Self {
+            num_nodes,
+            src_t: Tensor::from_slice(&all_src, all_src.len(), device)?,
+            dst_t: Tensor::from_slice(&all_dst, all_dst.len(), device)?,
+            src: all_src,
+            dst: all_dst,
+            edge_attr,
+        })
+    }
+
+    pub fn num_nodes(&self) -> usize {
+        self.num_nodes
+    }
+    /// Number of message edges including self-loops.
+    pub fn num_edges(&self) -> usize {
+        self.src.len()
+    }
+    pub fn src(&self) -> &[u32] {
+        &self.src
+    }
+    pub fn dst(&self) -> &[u32] {
+        &self.dst
+    }
+    /// `[E + N, edge_dim]`, self-loop attributes last.
+    pub fn edge_attr(&self) -> &Tensor {
+        &self.edge_attr
+    }
+}
+
+/// `GATConv(in_dim, hidden, heads, concat, negative_slope, edge_dim)` as in PyTorch Geometric.
+///
+/// Parameters (names under the layer's prefix, shapes as in PyG's state dict): `lin.weight`
+/// `[H·C, in]`, `lin_edge.weight` `[H·C, edge_dim]`, `att_src`/`att_dst`/`att_edge` `[1, H, C]`,
+/// `bias` `[H·C]` (concat) or `[C]` (mean).
+#[derive(Debug, Clone)]
+pub struct GatConv {
+    lin: Tensor,
+    lin_edge: Tensor,
+    att_src: Tensor,
+    att_dst: Tensor,
+    att_edge: Tensor,
+    bias: Tensor,
+    heads: usize,
+    hidden: usize,
+    concat: bool,
+    negative_slope: f64,
+}
+
+/// Dropout of attention coefficients during training: probability and the RNG drawing the mask.
+pub(crate) type AttnDropout<'a> = Option<(f64, &'a mut rand_chacha::ChaCha8Rng)>;
+
+impl GatConv {
+    /// Creates (or fetches) the layer's variables from `vb`; a fresh `VarMap` initialises them to 0
+    /// (the encoder re-initialises them from its seed).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        vb: VarBuilder,
+        in_dim: usize,
+        edge_dim: usize,
+        heads: usize,
+        hidden: usize,
+        concat: bool,
+        negative_slope: f64,
+    ) -> Result<Self> {
+        let hc = heads * hidden;
+        Ok(Self {
+            lin: vb.get((hc, in_dim), "lin.weight")?,
+            lin_edge: vb.get((hc, edge_dim), "lin_edge.weight")?,
+            att_src: vb.get((1, heads, hidden), "att_src")?,
+            att_dst: vb.get((1, heads, hidden), "att_dst")?,
+            att_edge: vb.get((1, heads, hidden), "att_edge")?,
+            bias: vb.get(if concat { hc } else { hidden }, "bias")?,
+            heads,
+            hidden,
+            concat,
+            negative_slope,
+        })
+    }
+
+    /// Output width: `heads·hidden` (concat) or `hidden` (mean).
+    pub fn out_dim(&self) -> usize {
+        if self.concat {
+            self.heads * self.hidden
+        } else {
+            self.hidden
+        }
+    }
+
+    /// `[N, in] → [N, out_dim]`.
+    pub fn forward(&self, x: &Tensor, adj: &Adjacency) -> Result<Tensor> {
+        Ok(self.forward_impl(x, adj, None)?.0)
+    }
+
+    /// Forward pass also returning the attention coefficients `α` `[E + N, heads]`, aligned with
+    /// [`Adjacency::src`]/[`Adjacency::dst`] (useful for explanations).
+    pub fn forward_with_attention(&self, x: &Tensor, adj: &Adjacency) -> Result<(Tensor, Tensor)> {
+        self.forward_impl(x, adj, None)
+    }
+
+    pub(crate) fn forward_impl(
+        &self,
+        x: &Tensor,
+        adj: &Adjacency,
+        dropout: AttnDropout<'_>,
+    ) -> Result<(Tensor, Tensor)> {
+        let (n, _) = x.dims2()?;
+        if n != adj.num_nodes {
+            return Err(GatError::InvalidInput(format!(
+                "{n} node rows for an adjacency of {} nodes",
+                adj.num_nodes
+            )));
+        }
+        let (h, c) = (self.heads, self.hidden);
+        let xp = x.matmul(&self.lin.t()?)?.reshape((n, h, c))?; // x' = lin(x)
+        let a_src = xp.broadcast_mul(&self.att_src)?.sum(D::Minus1)?; // [N, H]
+        let a_dst = xp.broadcast_mul(&self.att_dst)?.sum(D::Minus1)?; // [N, H]
+        // a_edge·lin_edge(e) per head = e · (Σ_c a_edge[h,c] W_edge[h·C+c, :]): fold the attention
+        // vector into the edge projection first (same value and gradient, far fewer flops).
+        let edge_dim = self.lin_edge.dim(1)?;
+        let w_edge = self
+            .lin_edge
+            .reshape((h, c, edge_dim))?
+            .broadcast_mul(&self.att_edge.reshape((h, c, 1))?)?
+            .sum(1)?; // [H, edge_dim]
+        let a_edge = adj.edge_attr.matmul(&w_edge.t()?)?; // [E', H]
+
+        let logits = (a_src.index_select(&adj.src_t, 0)? + a_dst.index_select(&adj.dst_t, 0)?)?;
+        let logits = (logits + a_edge)?;
+        let logits = leaky_relu(&logits, self.negative_slope)?;
+
+        // Softmax over the incoming edges of every target; the per-target max is a constant
+        // (no gradient needed: the softmax is shift-invariant).
+        let max = target_max(&logits, &adj.dst, n, h)?;
+        let ex = (logits - max.index_select(&adj.dst_t, 0)?)?.exp()?;
+        let denom =
+            Tensor::zeros((n, h), ex.dtype(), ex.device())?.index_add(&adj.dst_t, &ex, 0)?;
+        let alpha = ex.div(&(denom.index_select(&adj.dst_t, 0)? + 1e-16)?)?; // [E', H]
+        let alpha_used = match dropout {
+            Some((p, rng)) if p > 0.0 => {
+                let keep = 1.0 - p;
+                let mask: Vec<f64> = (0..alpha.elem_count())
+                    .map(|_| {
+                        if rng.random::<f64>() < keep {
+                            1.0 / keep
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect();
+                let mask = Tensor::from_vec(mask, alpha.dims2()?, alpha.device())?
+                    .to_dtype(alpha.dtype())?;
+                (&alpha * mask)?
+            }
+            _ => alpha.clone(),
+        };
+
+        let messages = xp
+            .index_select(&adj.src_t, 0)?
+            .broadcast_mul(&alpha_used.unsqueeze(D::Minus1)?)?; // [E', H, C]
+        let out = Tensor::zeros((n, h, c), messages.dtype(), messages.device())?
+            .index_add(&adj.dst_t, &messages, 0)?;
+        let out = if self.concat {
+            out.reshape((n, h * c))?
+        } else {
+            out.mean(1)?
+        };
+        Ok((out.broadcast_add(&self.bias)?, alpha))
+    }
+}
+
+fn leaky_relu(x: &Tensor, slope: f64) -> candle_core::Result<Tensor> {
+    x.maximum(0.0)? + (x.minimum(0.0)? * slope)?
+}
+
+/// Per-(target, head) maximum of `logits` `[E, H]`, computed outside the autograd graph.
+fn target_max(logits: &Tensor, dst: &[u32], n: usize, h: usize) -> Result<Tensor> {
+    let values = logits.detach().to_dtype(DType::F64)?.to_vec2::<f64>()?;
+    let mut max = vec![f64::NEG_INFINITY; n * h];
+    for (row, &t) in values.iter().zip(dst) {
+        for (k, &v) in row.iter().enumerate() {
+            let m = &mut max[t as usize * h + k];
+            if v > *m {
+                *m = v;
+            }
+        }
+    }
+    // Every node has a self-loop, so every maximum is finite; guard anyway.
+    max.iter_mut()
+        .filter(|m| !m.is_finite())
+        .for_each(|m| *m = 0.0);
+    Ok(Tensor::from_vec(max, (n, h), &Device::Cpu)?
+        .to_device(logits.device())?
+        .to_dtype(logits.dtype())?)
+}

@@ -1,0 +1,43 @@
+//! Graph Attention Network (GAT) encoder with edge features: scene graph → 1024-d place embedding.
+//!
+//! One model definition serves training and inference (candle, CPU). The layer is PyTorch
+//! Geometric's `GATConv` with `edge_dim` set (see `/work/shared/REFERENCE.md` §2):
+//!
+//! * `x' = lin(x)` (no bias), per head `e_ij = LeakyReLU(a_src·x'_j + a_dst·x'_i + a_edge·lin_edge(e_ji))`,
+//!   softmax over the incoming edges of `i` (max subtracted, `+1e-16` in the denominator),
+//!   `out_i = Σ_j α_ij x'_j`, heads concatenated (hidden layers) or averaged (last layer, by
+//!   default), plus bias.
+//! * Self-loops are added inside every layer; a self-loop's edge attribute is the mean of the
+//!   node's incoming edge attributes (0 if none). Self-loops present in the input are dropped first
+//!   (as PyG's `remove_self_loops` + `add_self_loops`).
+//! * Scene-graph edges are directed; with [`GatConfig::bidirectional`] (default) every edge is
+//!   also used in the reverse direction with the same relation feature, so information flows both
+//!   ways in small scene graphs.
+//!
+//! Model: `layers` GAT layers (ELU between them), global mean pool, `Linear → out_dim`, L2
+//! normalisation. A graph without nodes embeds to the zero vector.
+//!
+//! Training: in-batch InfoNCE ([`info_nce`], paper eqs. 1–3), AdamW with a per-step cosine
+//! schedule ([`Trainer`]), deterministic from a seed.
+
+mod batch;
+mod config;
+mod conv;
+mod error;
+mod features;
+mod loss;
+mod model;
+pub mod pairs;
+mod train;
+
+pub use batch::GraphTensors;
+pub use config::GatConfig;
+pub use conv::{Adjacency, GatConv};
+pub use error::GatError;
+pub use features::{FnFeatures, HashedBagOfWords, PhraseFeatures};
+pub use loss::info_nce;
+pub use model::{CheckpointConfig, GatEncoder, TrainingMeta};
+pub use train::{TrainConfig, Trainer, cosine_lr};
+
+/// Result type of the GAT encoder.
+pub type Result<T, E = GatError> = std::result::Result<T, E>;

@@ -1,0 +1,481 @@
+//! GAT encoder: gradients, layer semantics, checkpoints, invariances, training.
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use t2g::encode::gat::{
+    Adjacency, FnFeatures, GatConfig, GatConv, GatEncoder, GatError, HashedBagOfWords,
+    PhraseFeatures, TrainConfig, Trainer, TrainingMeta, info_nce,
+};
+use t2g::graph::{Edge, Node, SceneGraph};
+
+fn node(id: &str, label: &str, attrs: &[&str]) -> Node {
+    Node::new(id, label, attrs.iter().map(|s| s.to_string()).collect())
+}
+
+fn graph(nodes: Vec<Node>, edges: &[(&str, &str, &str)]) -> SceneGraph {
+    SceneGraph {
+        nodes,
+        edges: edges.iter().map(|&(s, t, r)| Edge::new(s, t, r)).collect(),
+    }
+}
+
+/// Dense pseudo-random phrase vectors (hash-seeded), for gradient checks.
+fn dense_features(dim: usize) -> impl PhraseFeatures {
+    FnFeatures::new("dense-fake", dim, move |phrases: &[&str]| {
+        Ok(phrases
+            .iter()
+            .map(|p| {
+                let seed = p.bytes().fold(1469598103934665603u64, |h, b| {
+                    (h ^ u64::from(b)).wrapping_mul(1099511628211)
+                });
+                let mut rng = ChaCha8Rng::seed_from_u64(seed);
+                (0..dim).map(|_| rng.random_range(-1.0f32..1.0)).collect()
+            })
+            .collect())
+    })
+}
+
+fn toy_graphs() -> Vec<SceneGraph> {
+    vec![
+        graph(
+            vec![
+                node("1", "building", &["tall", "brick"]),
+                node("2", "tree", &[]),
+                node("3", "sign", &["red"]),
+            ],
+            &[("1", "2", "left of"), ("3", "1", "on"), ("2", "3", "near")],
+        ),
+        graph(
+            vec![
+                node("a", "building", &["brick"]),
+                node("b", "tree", &["green"]),
+                node("c", "lamp", &[]),
+                node("d", "sign", &[]),
+            ],
+            &[("a", "b", "left of"), ("c", "a", "in front of")],
+        ),
+        graph(vec![node("x", "bench", &["wooden"])], &[]),
+        graph(
+            vec![node("p", "church", &["stone"]), node("q", "tower", &[])],
+            &[("p", "q", "behind"), ("q", "p", "above")],
+        ),
+    ]
+}
+
+fn tiny_config() -> GatConfig {
+    GatConfig {
+        in_dim: 3,
+        edge_dim: 3,
+        hidden: 2,
+        heads: 2,
+        layers: 2,
+        out_dim: 4,
+        ..GatConfig::default()
+    }
+}
+
+// (1) Analytic gradients vs central finite differences, f64.
+#[test]
+fn gradients_match_finite_differences() {
+    let features = dense_features(3);
+    let model = GatEncoder::new_with(tiny_config(), "dense-fake", 7, DType::F64, &Device::Cpu)
+        .expect("model");
+    // Random (non-zero) biases too, so every parameter kind is exercised away from 0.
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    for (name, var) in model.named_vars() {
+        if name.ends_with("bias") {
+            let v: Vec<f64> = (0..var.elem_count())
+                .map(|_| rng.random_range(-0.5..0.5))
+                .collect();
+            var.set(&Tensor::from_vec(v, var.dims(), &Device::Cpu).unwrap())
+                .unwrap();
+        }
+    }
+    let graphs = toy_graphs();
+    let batch = model.tensors(&graphs, &features).expect("batch");
+    let loss = |m: &GatEncoder| -> f64 {
+        info_nce(&m.forward(&batch).unwrap(), 0.5)
+            .unwrap()
+            .to_scalar::<f64>()
+            .unwrap()
+    };
+    let l = info_nce(&model.forward(&batch).unwrap(), 0.5).unwrap();
+    let grads = l.backward().unwrap();
+
+    let h = 1e-6;
+    let mut max_rel = 0f64;
+    let mut checked = 0;
+    for (name, var) in model.named_vars() {
+        let grad = grads
+            .get(var.as_tensor())
+            .unwrap_or_else(|| panic!("no gradient for {name}"))
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f64>()
+            .unwrap();
+        let original = var.flatten_all().unwrap().to_vec1::<f64>().unwrap();
+        let n = original.len();
+        for &k in &[0, n / 2, n - 1] {
+            let set = |delta: f64| {
+                let mut v = original.clone();
+                v[k] += delta;
+                var.set(&Tensor::from_vec(v, var.dims(), &Device::Cpu).unwrap())
+                    .unwrap();
+            };
+            set(h);
+            let plus = loss(&model);
+            set(-h);
+            let minus = loss(&model);
+            set(0.0);
+            let numeric = (plus - minus) / (2.0 * h);
+            let analytic = grad[k];
+            let rel = (numeric - analytic).abs() / numeric.abs().max(analytic.abs()).max(1e-8);
+            assert!(
+                rel < 1e-4,
+                "{name}[{k}]: analytic {analytic:e}, numeric {numeric:e}, rel {rel:e}"
+            );
+            max_rel = max_rel.max(rel);
+            checked += 1;
+        }
+    }
+    // Every kind: lin, lin_edge, att_src, att_dst, att_edge, bias (2 layers), projection.
+    assert_eq!(checked, 3 * (6 * 2 + 2));
+    println!("gradient check: {checked} entries, max relative error {max_rel:e}");
+}
+
+// (2) One layer against a plain-Rust reference on a 3-node graph.
+#[test]
+fn single_layer_matches_hand_computation() {
+    let (din, de, heads, c) = (2usize, 2usize, 2usize, 2usize);
+    let x = [[1.0, -0.5], [0.3, 0.8], [-1.2, 0.4]];
+    let edges: [(usize, usize); 3] = [(0, 1), (2, 1), (1, 2)];
+    let attrs = [[0.5, 1.0], [-1.0, 0.2], [0.7, -0.3]];
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut rand_vec =
+        |n: usize| -> Vec<f64> { (0..n).map(|_| rng.random_range(-1.0..1.0)).collect() };
+    let w = rand_vec(heads * c * din); // [H·C, in], row-major
+    let we = rand_vec(heads * c * de);
+    let (a_src, a_dst, a_edge) = (
+        rand_vec(heads * c),
+        rand_vec(heads * c),
+        rand_vec(heads * c),
+    );
+
+    for concat in [true, false] {
+        let bias = rand_vec(if concat { heads * c } else { c });
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F64, &Device::Cpu);
+        let conv = GatConv::new(vb, din, de, heads, c, concat, 0.2).unwrap();
+        let mut vm = varmap.clone();
+        let t =
+            |v: &[f64], shape: &[usize]| Tensor::from_vec(v.to_vec(), shape, &Device::Cpu).unwrap();
+        vm.set_one("lin.weight", t(&w, &[heads * c, din])).unwrap();
+        vm.set_one("lin_edge.weight", t(&we, &[heads * c, de]))
+            .unwrap();
+        vm.set_one("att_src", t(&a_src, &[1, heads, c])).unwrap();
+        vm.set_one("att_dst", t(&a_dst, &[1, heads, c])).unwrap();
+        vm.set_one("att_edge", t(&a_edge, &[1, heads, c])).unwrap();
+        vm.set_one("bias", t(&bias, &[bias.len()])).unwrap();
+
+        let xt = t(&x.concat(), &[3, din]);
+        let at = t(&attrs.concat(), &[3, de]);
+        let src: Vec<u32> = edges.iter().map(|e| e.0 as u32).collect();
+        let dst: Vec<u32> = edges.iter().map(|e| e.1 as u32).collect();
+        let adj = Adjacency::with_self_loops(3, &src, &dst, &at).unwrap();
+        let (out, alpha) = conv.forward_with_attention(&xt, &adj).unwrap();
+        let out = out.to_vec2::<f64>().unwrap();
+        let alpha = alpha.to_vec2::<f64>().unwrap();
+
+        // Reference. Self-loop attributes: node 0 has no incoming edge → 0; node 1 → mean of
+        // attrs 0 and 1; node 2 → attr 2.
+        let mut all_edges: Vec<(usize, usize, [f64; 2])> = edges
+            .iter()
+            .zip(attrs)
+            .map(|(&(s, d), a)| (s, d, a))
+            .collect();
+        all_edges.push((0, 0, [0.0, 0.0]));
+        all_edges.push((1, 1, [(0.5 - 1.0) / 2.0, (1.0 + 0.2) / 2.0]));
+        all_edges.push((2, 2, attrs[2]));
+        let proj = |m: &[f64], v: &[f64], hh: usize, cc: usize| -> f64 {
+            (0..v.len())
+                .map(|k| m[(hh * c + cc) * v.len() + k] * v[k])
+                .sum()
+        };
+        let lrelu = |v: f64| if v > 0.0 { v } else { 0.2 * v };
+        let mut logits = vec![[0.0; 2]; all_edges.len()];
+        for (e, (s, d, a)) in all_edges.iter().enumerate() {
+            for hh in 0..heads {
+                let mut z = 0.0;
+                for cc in 0..c {
+                    z += a_src[hh * c + cc] * proj(&w, &x[*s], hh, cc);
+                    z += a_dst[hh * c + cc] * proj(&w, &x[*d], hh, cc);
+                    z += a_edge[hh * c + cc] * proj(&we, a, hh, cc);
+                }
+                logits[e][hh] = lrelu(z);
+            }
+        }
+        for (i, row) in out.iter().enumerate() {
+            let incoming: Vec<usize> = (0..all_edges.len())
+                .filter(|&e| all_edges[e].1 == i)
+                .collect();
+            let mut expected_out = vec![0.0; heads * c];
+            for hh in 0..heads {
+                let denom: f64 = incoming.iter().map(|&e| logits[e][hh].exp()).sum();
+                for &e in &incoming {
+                    let a = logits[e][hh].exp() / denom;
+                    assert!((alpha[e][hh] - a).abs() < 1e-12, "alpha[{e}][{hh}]");
+                    for cc in 0..c {
+                        expected_out[hh * c + cc] += a * proj(&w, &x[all_edges[e].0], hh, cc);
+                    }
+                }
+            }
+            let expected: Vec<f64> = if concat {
+                expected_out.iter().zip(&bias).map(|(o, b)| o + b).collect()
+            } else {
+                (0..c)
+                    .map(|cc| {
+                        (0..heads).map(|hh| expected_out[hh * c + cc]).sum::<f64>() / heads as f64
+                            + bias[cc]
+                    })
+                    .collect()
+            };
+            for (got, want) in row.iter().zip(&expected) {
+                assert!(
+                    (got - want).abs() < 1e-12,
+                    "concat={concat} node {i}: {got} vs {want}"
+                );
+            }
+        }
+    }
+}
+
+// (3) save → load reproduces embeddings bit for bit; metadata survives.
+#[test]
+fn checkpoint_round_trip_is_bit_exact() {
+    let features = HashedBagOfWords::new(384);
+    let mut model = GatEncoder::new(GatConfig::default(), features.id(), 42).unwrap();
+    assert_eq!(
+        model.parameter_count(),
+        GatConfig::default().parameter_count()
+    );
+    let meta = TrainingMeta {
+        data_hash: Some("abc".into()),
+        seed: Some(42),
+        epochs: Some(3),
+        ..TrainingMeta::default()
+    };
+    model.set_training_meta(Some(meta.clone()));
+    let graphs = toy_graphs();
+    let before = model.embed(&graphs, &features).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    model.save(dir.path()).unwrap();
+    let loaded = GatEncoder::load(dir.path(), features.id()).unwrap();
+    let after = loaded.embed(&graphs, &features).unwrap();
+    assert_eq!(before.len(), 4);
+    assert_eq!(before[0].len(), 1024);
+    for (a, b) in before.iter().zip(&after) {
+        assert!(a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits()));
+    }
+    assert_eq!(loaded.training_meta(), Some(&meta));
+    assert_eq!(loaded.config(), model.config());
+    let norm: f32 = before[1].iter().map(|v| v * v).sum::<f32>().sqrt();
+    assert!((norm - 1.0).abs() < 1e-5);
+}
+
+// (7) A checkpoint refuses features from another encoder, with a clear message.
+#[test]
+fn loading_with_the_wrong_encoder_fails_clearly() {
+    let model = GatEncoder::new(tiny_config(), "dense-fake", 1).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    model.save(dir.path()).unwrap();
+    let err = GatEncoder::load(dir.path(), "all-MiniLM-L6-v2").unwrap_err();
+    assert!(matches!(err, GatError::EncoderMismatch { .. }), "{err}");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("dense-fake") && msg.contains("all-MiniLM-L6-v2"),
+        "{msg}"
+    );
+
+    // Features of the wrong id or width are refused at embedding time too.
+    let graphs = toy_graphs();
+    let err = model.embed(&graphs, &HashedBagOfWords::new(3)).unwrap_err();
+    assert!(matches!(err, GatError::EncoderMismatch { .. }), "{err}");
+    let err = model.embed(&graphs, &dense_features(5)).unwrap_err();
+    assert!(matches!(err, GatError::DimMismatch { .. }), "{err}");
+
+    // A tampered config is refused rather than silently mis-loaded.
+    let path = dir.path().join("config.json");
+    let text = std::fs::read_to_string(&path)
+        .unwrap()
+        .replace("\"out_dim\": 4", "\"out_dim\": 5");
+    std::fs::write(&path, text).unwrap();
+    assert!(GatEncoder::load(dir.path(), "dense-fake").is_err());
+}
+
+// (4) Node order within a graph (and edge order) does not change the embedding.
+#[test]
+fn embedding_is_invariant_to_node_and_edge_order() {
+    let features = HashedBagOfWords::new(64);
+    let config = GatConfig {
+        in_dim: 64,
+        edge_dim: 64,
+        hidden: 16,
+        ..GatConfig::default()
+    };
+    let model = GatEncoder::new(config, features.id(), 5).unwrap();
+    let graphs = toy_graphs();
+    let mut shuffled = graphs.clone();
+    for g in &mut shuffled {
+        g.nodes.reverse();
+        g.edges.reverse();
+        if g.nodes.len() > 2 {
+            g.nodes.swap(0, 1);
+        }
+    }
+    let a = model.embed(&graphs, &features).unwrap();
+    let b = model.embed(&shuffled, &features).unwrap();
+    for (x, y) in a.iter().zip(&b) {
+        let diff = x
+            .iter()
+            .zip(y)
+            .map(|(p, q)| (p - q).abs())
+            .fold(0f32, f32::max);
+        assert!(diff < 1e-5, "max diff {diff}");
+    }
+    // Batching does not change a graph's embedding either.
+    let single = model.embed(&graphs[1..2], &features).unwrap();
+    let diff = single[0]
+        .iter()
+        .zip(&a[1])
+        .map(|(p, q)| (p - q).abs())
+        .fold(0f32, f32::max);
+    assert!(diff < 1e-5, "batched vs single {diff}");
+}
+
+#[test]
+fn empty_graphs_embed_to_zero() {
+    let features = dense_features(3);
+    let model = GatEncoder::new(tiny_config(), "dense-fake", 2).unwrap();
+    let mut graphs = toy_graphs();
+    graphs.insert(1, SceneGraph::default());
+    let z = model.embed(&graphs, &features).unwrap();
+    assert!(z[1].iter().all(|&v| v == 0.0));
+    assert!(z[0].iter().any(|&v| v != 0.0));
+    let only_empty = model.embed(&[SceneGraph::default()], &features).unwrap();
+    assert_eq!(only_empty, vec![vec![0.0; 4]]);
+    assert!(model.embed(&[], &features).unwrap().is_empty());
+}
+
+#[test]
+fn same_seed_same_model() {
+    let features = dense_features(3);
+    let a = GatEncoder::new(tiny_config(), "dense-fake", 9).unwrap();
+    let b = GatEncoder::new(tiny_config(), "dense-fake", 9).unwrap();
+    let c = GatEncoder::new(tiny_config(), "dense-fake", 10).unwrap();
+    let g = toy_graphs();
+    assert_eq!(
+        a.embed(&g, &features).unwrap(),
+        b.embed(&g, &features).unwrap()
+    );
+    assert_ne!(
+        a.embed(&g, &features).unwrap(),
+        c.embed(&g, &features).unwrap()
+    );
+}
+
+/// Toy places: a random scene over a small vocabulary; the positive is a perturbed copy.
+fn toy_pairs(n: usize, seed: u64) -> (Vec<SceneGraph>, Vec<SceneGraph>) {
+    const LABELS: [&str; 10] = [
+        "building", "tree", "sign", "lamp", "bench", "church", "fence", "window", "door", "pole",
+    ];
+    const ATTRS: [&str; 8] = [
+        "red", "tall", "brick", "green", "old", "white", "small", "metal",
+    ];
+    const RELS: [&str; 4] = ["left of", "right of", "behind", "next to"];
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut anchors = Vec::new();
+    let mut positives = Vec::new();
+    for _ in 0..n {
+        let k = rng.random_range(3..6);
+        let nodes: Vec<Node> = (0..k)
+            .map(|i| {
+                let label = LABELS[rng.random_range(0..LABELS.len())];
+                let attr = ATTRS[rng.random_range(0..ATTRS.len())];
+                node(&i.to_string(), label, &[attr])
+            })
+            .collect();
+        let edges: Vec<Edge> = (1..k)
+            .map(|i| {
+                let j = rng.random_range(0..i);
+                Edge::new(
+                    i.to_string(),
+                    j.to_string(),
+                    RELS[rng.random_range(0..RELS.len())],
+                )
+            })
+            .collect();
+        let anchor = SceneGraph { nodes, edges };
+        let mut positive = anchor.clone();
+        // Perturb: drop the attribute of one node and the last edge.
+        let victim = rng.random_range(0..k);
+        positive.nodes[victim].attributes.clear();
+        positive.edges.pop();
+        anchors.push(anchor);
+        positives.push(positive);
+    }
+    (anchors, positives)
+}
+
+// (6) A few optimiser steps reduce the loss; training is reproducible.
+#[test]
+fn training_reduces_loss_and_is_deterministic() {
+    let features = HashedBagOfWords::new(64);
+    let config = GatConfig {
+        in_dim: 64,
+        edge_dim: 64,
+        hidden: 16,
+        heads: 2,
+        out_dim: 32,
+        dropout: 0.1,
+        ..GatConfig::default()
+    };
+    let (anchors, positives) = toy_pairs(16, 1);
+    let run = |steps: usize| -> (f32, f32, Vec<f32>) {
+        let model = GatEncoder::new(config.clone(), features.id(), 3).unwrap();
+        let batch = model
+            .tensors(anchors.iter().chain(&positives), &features)
+            .unwrap();
+        let train = TrainConfig {
+            lr: 3e-3,
+            total_steps: steps,
+            temperature: 0.1,
+            seed: 4,
+            ..TrainConfig::default()
+        };
+        let mut trainer = Trainer::new(&model, train).unwrap();
+        let before = trainer.eval_loss(&batch).unwrap();
+        let losses: Vec<f32> = (0..steps)
+            .map(|_| trainer.train_step(&batch).unwrap())
+            .collect();
+        assert_eq!(trainer.steps(), steps);
+        (before, trainer.eval_loss(&batch).unwrap(), losses)
+    };
+    let (before, after, losses) = run(25);
+    assert!(after < 0.7 * before, "loss {before} → {after} ({losses:?})");
+    let (_, after2, losses2) = run(25);
+    assert_eq!(losses, losses2);
+    assert_eq!(after.to_bits(), after2.to_bits());
+}
+
+#[test]
+fn train_pairs_checks_lengths() {
+    let features = dense_features(3);
+    let model = GatEncoder::new(tiny_config(), "dense-fake", 2).unwrap();
+    let mut trainer = Trainer::new(&model, TrainConfig::default()).unwrap();
+    let g = toy_graphs();
+    assert!(trainer.train_pairs(&g[..2], &g[..1], &features).is_err());
+    let loss = trainer.train_pairs(&g[..2], &g[2..], &features).unwrap();
+    assert!(loss.is_finite());
+}
