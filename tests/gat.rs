@@ -104,8 +104,9 @@ fn gradients_match_finite_differences() {
     let l = info_nce(&model.forward(&batch).unwrap(), 0.5).unwrap();
     let grads = l.backward().unwrap();
 
-    let h = 1e-6;
+    let h = 1e-5;
     let mut max_rel = 0f64;
+    let mut worst = String::new();
     let mut checked = 0;
     for (name, var) in model.named_vars() {
         let grad = grads
@@ -136,13 +137,16 @@ fn gradients_match_finite_differences() {
                 rel < 1e-4,
                 "{name}[{k}]: analytic {analytic:e}, numeric {numeric:e}, rel {rel:e}"
             );
-            max_rel = max_rel.max(rel);
+            if rel > max_rel {
+                max_rel = rel;
+                worst = format!("{name}[{k}] (analytic {analytic:e}, numeric {numeric:e})");
+            }
             checked += 1;
         }
     }
     // Every kind: lin, lin_edge, att_src, att_dst, att_edge, bias (2 layers), projection.
     assert_eq!(checked, 3 * (6 * 2 + 2));
-    println!("gradient check: {checked} entries, max relative error {max_rel:e}");
+    println!("gradient check: {checked} entries, max relative error {max_rel:e} at {worst}");
 }
 
 // (2) One layer against a plain-Rust reference on a 3-node graph.
@@ -171,9 +175,15 @@ fn single_layer_matches_hand_computation() {
         let mut vm = varmap.clone();
         let t =
             |v: &[f64], shape: &[usize]| Tensor::from_vec(v.to_vec(), shape, &Device::Cpu).unwrap();
-        vm.set_one("lin.weight", t(&w, &[heads * c, din])).unwrap();
-        vm.set_one("lin_edge.weight", t(&we, &[heads * c, de]))
-            .unwrap();
+        // Weights are stored input-major: [in, H·C].
+        let transpose = |m: &[f64], rows: usize, cols: usize| -> Vec<f64> {
+            (0..cols)
+                .flat_map(|j| (0..rows).map(move |i| m[i * cols + j]))
+                .collect()
+        };
+        let (wt, wet) = (transpose(&w, heads * c, din), transpose(&we, heads * c, de));
+        vm.set_one("lin.weight", t(&wt, &[din, heads * c])).unwrap();
+        vm.set_one("lin_edge.weight", t(&wet, &[de, heads * c])).unwrap();
         vm.set_one("att_src", t(&a_src, &[1, heads, c])).unwrap();
         vm.set_one("att_dst", t(&a_dst, &[1, heads, c])).unwrap();
         vm.set_one("att_edge", t(&a_edge, &[1, heads, c])).unwrap();

@@ -103,9 +103,11 @@ impl Adjacency {
 
 /// `GATConv(in_dim, hidden, heads, concat, negative_slope, edge_dim)` as in PyTorch Geometric.
 ///
-/// Parameters (names under the layer's prefix, shapes as in PyG's state dict): `lin.weight`
-/// `[H·C, in]`, `lin_edge.weight` `[H·C, edge_dim]`, `att_src`/`att_dst`/`att_edge` `[1, H, C]`,
-/// `bias` `[H·C]` (concat) or `[C]` (mean).
+/// Parameters (names under the layer's prefix, as in PyG's state dict): `lin.weight`
+/// `[in, H·C]`, `lin_edge.weight` `[edge_dim, H·C]`, `att_src`/`att_dst`/`att_edge` `[1, H, C]`,
+/// `bias` `[H·C]` (concat) or `[C]` (mean). The weight matrices are stored input-major, i.e.
+/// **transposed** with respect to PyTorch's `[out, in]`, so `x·W` runs on contiguous memory
+/// (transpose them when importing PyG weights).
 #[derive(Debug, Clone)]
 pub struct GatConv {
     lin: Tensor,
@@ -138,8 +140,8 @@ impl GatConv {
     ) -> Result<Self> {
         let hc = heads * hidden;
         Ok(Self {
-            lin: vb.get((hc, in_dim), "lin.weight")?,
-            lin_edge: vb.get((hc, edge_dim), "lin_edge.weight")?,
+            lin: vb.get((in_dim, hc), "lin.weight")?,
+            lin_edge: vb.get((edge_dim, hc), "lin_edge.weight")?,
             att_src: vb.get((1, heads, hidden), "att_src")?,
             att_dst: vb.get((1, heads, hidden), "att_dst")?,
             att_edge: vb.get((1, heads, hidden), "att_edge")?,
@@ -185,20 +187,25 @@ impl GatConv {
             )));
         }
         let (h, c) = (self.heads, self.hidden);
-        let xp = x.matmul(&self.lin.t()?)?.reshape((n, h, c))?; // x' = lin(x)
-        let a_src = xp.broadcast_mul(&self.att_src)?.sum(D::Minus1)?; // [N, H]
-        let a_dst = xp.broadcast_mul(&self.att_dst)?.sum(D::Minus1)?; // [N, H]
-        // a_edge·lin_edge(e) per head = e · (Σ_c a_edge[h,c] W_edge[h·C+c, :]): fold the attention
-        // vector into the edge projection first (same value and gradient, far fewer flops).
-        let edge_dim = self.lin_edge.dim(1)?;
-        let w_edge = self
-            .lin_edge
-            .reshape((h, c, edge_dim))?
-            .broadcast_mul(&self.att_edge.reshape((h, c, 1))?)?
-            .sum(1)?; // [H, edge_dim]
-        let a_edge = adj.edge_attr.matmul(&w_edge.t()?)?; // [E', H]
+        let hc = h * c;
+        let xp = x.matmul(&self.lin)?; // x' = lin(x), [N, H·C]
+        // Per-head dot products with the attention vectors as one matmul each: a block-diagonal
+        // [H·C, H] matrix holds att[h, :] in column h.
+        let mask = head_mask(h, c, x.dtype(), x.device())?;
+        let block = |att: &Tensor| att.reshape((hc, 1))?.broadcast_mul(&mask);
+        let a_node = xp.matmul(&Tensor::cat(
+            &[block(&self.att_src)?, block(&self.att_dst)?],
+            1,
+        )?)?; // [N, 2H]
+        // a_edge·lin_edge(e) = e·(W_edge·A_edge): fold the attention vector into the edge
+        // projection first (same value and gradient, far fewer flops than projecting every edge).
+        let w_edge = self.lin_edge.matmul(&block(&self.att_edge)?)?; // [edge_dim, H]
+        let a_edge = adj.edge_attr.matmul(&w_edge)?; // [E', H]
+        let xp = xp.reshape((n, h, c))?;
 
-        let logits = (a_src.index_select(&adj.src_t, 0)? + a_dst.index_select(&adj.dst_t, 0)?)?;
+        let a_src = a_node.index_select(&adj.src_t, 0)?.narrow(1, 0, h)?;
+        let a_dst = a_node.index_select(&adj.dst_t, 0)?.narrow(1, h, h)?;
+        let logits = (a_src + a_dst)?;
         let logits = (logits + a_edge)?;
         let logits = leaky_relu(&logits, self.negative_slope)?;
 
@@ -234,12 +241,26 @@ impl GatConv {
         let out = Tensor::zeros((n, h, c), messages.dtype(), messages.device())?
             .index_add(&adj.dst_t, &messages, 0)?;
         let out = if self.concat {
-            out.reshape((n, h * c))?
+            out.reshape((n, hc))?
         } else {
-            out.mean(1)?
+            // Mean over heads as a sum of slices (a middle-axis reduction is slow on CPU).
+            let mut acc = out.narrow(1, 0, 1)?.squeeze(1)?;
+            for k in 1..h {
+                acc = (acc + out.narrow(1, k, 1)?.squeeze(1)?)?;
+            }
+            (acc / h as f64)?
         };
         Ok((out.broadcast_add(&self.bias)?, alpha))
     }
+}
+
+/// `[H·C, H]` with 1 where row `h·C + c` meets column `h`.
+fn head_mask(h: usize, c: usize, dtype: DType, device: &Device) -> Result<Tensor> {
+    let mut m = vec![0f64; h * c * h];
+    for k in 0..h * c {
+        m[k * h + k / c] = 1.0;
+    }
+    Ok(Tensor::from_vec(m, (h * c, h), device)?.to_dtype(dtype)?)
 }
 
 fn leaky_relu(x: &Tensor, slope: f64) -> candle_core::Result<Tensor> {

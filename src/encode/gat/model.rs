@@ -116,7 +116,8 @@ impl GatEncoder {
             })
             .collect::<Result<Vec<_>>>()?;
         let proj = vb.pp("proj");
-        let proj_weight = proj.get((config.out_dim, config.pooled_dim()), "weight")?;
+        // Input-major `[pooled, out]` (transposed w.r.t. PyTorch), like the GAT weights.
+        let proj_weight = proj.get((config.pooled_dim(), config.out_dim), "weight")?;
         let proj_bias = proj.get(config.out_dim, "bias")?;
         Ok(Self {
             config,
@@ -293,7 +294,7 @@ impl GatEncoder {
         let inv = Tensor::from_vec(inv, (g, 1), &self.device)?.to_dtype(self.dtype)?;
         let pooled = sums.broadcast_mul(&inv)?;
         let z = pooled
-            .matmul(&self.proj_weight.t()?)?
+            .matmul(&self.proj_weight)?
             .broadcast_add(&self.proj_bias)?;
         let norm = z.sqr()?.sum_keepdim(1)?.sqrt()?.maximum(1e-12)?;
         let z = z.broadcast_div(&norm)?;
