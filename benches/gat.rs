@@ -119,6 +119,30 @@ fn bench(c: &mut Criterion) {
         b.iter(|| model.embed(black_box(&graphs), &features).unwrap())
     });
     group.finish();
+
+    // A narrower variant (hidden 64 per head: 429,568 parameters) for the latency trade-off.
+    let small = GatEncoder::new(
+        GatConfig {
+            hidden: 64,
+            ..GatConfig::default()
+        },
+        hashed.id(),
+        0,
+    )
+    .expect("model");
+    let one_small = small.tensors(&graphs[..1], &features).expect("batch");
+    let batch_small = small.tensors(&graphs, &features).expect("batch");
+    let mut group = c.benchmark_group("gat_hidden64");
+    group.sample_size(30);
+    group.warm_up_time(std::time::Duration::from_secs(1));
+    group.measurement_time(std::time::Duration::from_secs(3));
+    group.bench_function("forward_1_graph", |b| {
+        b.iter(|| small.forward(black_box(&one_small)).unwrap())
+    });
+    group.bench_function("forward_32_graphs", |b| {
+        b.iter(|| small.forward(black_box(&batch_small)).unwrap())
+    });
+    group.finish();
 }
 
 criterion_group!(benches, bench);

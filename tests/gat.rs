@@ -183,7 +183,8 @@ fn single_layer_matches_hand_computation() {
         };
         let (wt, wet) = (transpose(&w, heads * c, din), transpose(&we, heads * c, de));
         vm.set_one("lin.weight", t(&wt, &[din, heads * c])).unwrap();
-        vm.set_one("lin_edge.weight", t(&wet, &[de, heads * c])).unwrap();
+        vm.set_one("lin_edge.weight", t(&wet, &[de, heads * c]))
+            .unwrap();
         vm.set_one("att_src", t(&a_src, &[1, heads, c])).unwrap();
         vm.set_one("att_dst", t(&a_dst, &[1, heads, c])).unwrap();
         vm.set_one("att_edge", t(&a_edge, &[1, heads, c])).unwrap();
