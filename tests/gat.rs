@@ -490,3 +490,49 @@ fn train_pairs_checks_lengths() {
     let loss = trainer.train_pairs(&g[..2], &g[2..], &features).unwrap();
     assert!(loss.is_finite());
 }
+
+#[test]
+fn attention_is_a_distribution_over_incoming_messages() {
+    let features = dense_features(3);
+    let model = GatEncoder::new(tiny_config(), "dense-fake", 2).unwrap();
+    let graphs = toy_graphs();
+    let batch = model.tensors(&graphs, &features).unwrap();
+    let (z, attention) = model.forward_with_attention(&batch).unwrap();
+    assert_eq!(
+        z.to_vec2::<f32>().unwrap(),
+        model.forward(&batch).unwrap().to_vec2::<f32>().unwrap()
+    );
+    assert_eq!(attention.len(), 2);
+    let n = batch.num_nodes();
+    let e = batch.num_edges();
+    for alpha in attention {
+        let alpha = alpha.to_vec2::<f32>().unwrap();
+        assert_eq!(alpha.len(), e + n);
+        let mut sums = vec![[0f32; 2]; n];
+        let targets = batch.edge_index.1.iter().map(|&t| t as usize).chain(0..n);
+        for (row, t) in alpha.iter().zip(targets) {
+            sums[t][0] += row[0];
+            sums[t][1] += row[1];
+        }
+        assert!(
+            sums.iter().flatten().all(|s| (s - 1.0).abs() < 1e-5),
+            "{sums:?}"
+        );
+    }
+}
+
+#[test]
+fn encoder_is_shareable_across_threads() {
+    fn assert_send_sync<T: Send + Sync>() {}
+    assert_send_sync::<GatEncoder>();
+}
+
+#[test]
+fn load_for_checks_feature_dimensions() {
+    let model = GatEncoder::new(tiny_config(), "dense-fake", 1).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    model.save(dir.path()).unwrap();
+    assert!(GatEncoder::load_for(dir.path(), &dense_features(3)).is_ok());
+    let err = GatEncoder::load_for(dir.path(), &dense_features(4)).unwrap_err();
+    assert!(matches!(err, GatError::DimMismatch { .. }), "{err}");
+}

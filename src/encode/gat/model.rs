@@ -245,7 +245,16 @@ impl GatEncoder {
 
     /// Graph embeddings `[num_graphs, out_dim]`, L2-normalised; rows of graphs without nodes are 0.
     pub fn forward(&self, batch: &GraphTensors) -> Result<Tensor> {
-        self.forward_impl(batch, None)
+        Ok(self.forward_impl(batch, None, false)?.0)
+    }
+
+    /// As [`GatEncoder::forward`], also returning every layer's attention coefficients
+    /// `[E + N, heads]` (for explanations). Row `k < E` belongs to message edge
+    /// `batch.edge_index.0[k] → batch.edge_index.1[k]`, row `E + n` to node `n`'s self-loop; the
+    /// coefficients of the messages into one node sum to 1 per head. No layers' output when the
+    /// batch has no nodes.
+    pub fn forward_with_attention(&self, batch: &GraphTensors) -> Result<(Tensor, Vec<Tensor>)> {
+        self.forward_impl(batch, None, true)
     }
 
     /// Forward pass with attention dropout (training).
@@ -254,19 +263,23 @@ impl GatEncoder {
         batch: &GraphTensors,
         rng: &mut ChaCha8Rng,
     ) -> Result<Tensor> {
-        self.forward_impl(batch, Some((self.config.dropout, rng)))
+        Ok(self
+            .forward_impl(batch, Some((self.config.dropout, rng)), false)?
+            .0)
     }
 
-    fn forward_impl(&self, batch: &GraphTensors, mut dropout: AttnDropout<'_>) -> Result<Tensor> {
+    fn forward_impl(
+        &self,
+        batch: &GraphTensors,
+        mut dropout: AttnDropout<'_>,
+        keep_attention: bool,
+    ) -> Result<(Tensor, Vec<Tensor>)> {
         batch.check(self.config.in_dim, self.config.edge_dim)?;
         let g = batch.num_graphs;
         let n = batch.num_nodes();
         if n == 0 {
-            return Ok(Tensor::zeros(
-                (g, self.config.out_dim),
-                self.dtype,
-                &self.device,
-            )?);
+            let zeros = Tensor::zeros((g, self.config.out_dim), self.dtype, &self.device)?;
+            return Ok((zeros, Vec::new()));
         }
         let adj = Adjacency::with_self_loops(
             n,
@@ -275,9 +288,14 @@ impl GatEncoder {
             &batch.edge_features.to_dtype(self.dtype)?,
         )?;
         let mut h = batch.node_features.to_dtype(self.dtype)?;
+        let mut attention = Vec::new();
         for (l, conv) in self.convs.iter().enumerate() {
             let drop = dropout.as_mut().map(|(p, rng)| (*p, &mut **rng));
-            h = conv.forward_impl(&h, &adj, drop)?.0;
+            let (out, alpha) = conv.forward_impl(&h, &adj, drop)?;
+            h = out;
+            if keep_attention {
+                attention.push(alpha.detach());
+            }
             if l + 1 < self.convs.len() {
                 h = h.elu(1.0)?;
             }
@@ -301,9 +319,9 @@ impl GatEncoder {
         if counts.contains(&0) {
             let mask: Vec<f64> = counts.iter().map(|&c| f64::from(u8::from(c > 0))).collect();
             let mask = Tensor::from_vec(mask, (g, 1), &self.device)?.to_dtype(self.dtype)?;
-            Ok(z.broadcast_mul(&mask)?)
+            Ok((z.broadcast_mul(&mask)?, attention))
         } else {
-            Ok(z)
+            Ok((z, attention))
         }
     }
 
@@ -344,6 +362,17 @@ impl GatEncoder {
             serde_json::to_string_pretty(&config)? + "\n",
         )?;
         Ok(())
+    }
+
+    /// [`GatEncoder::load`] for the encoder behind `features`, also refusing a checkpoint whose
+    /// node/edge dimensions differ from `features.dim()`.
+    pub fn load_for<F: PhraseFeatures + ?Sized>(
+        dir: impl AsRef<Path>,
+        features: &F,
+    ) -> Result<Self> {
+        let model = Self::load(dir, features.id())?;
+        model.check_features(features)?;
+        Ok(model)
     }
 
     /// Loads a checkpoint written by [`GatEncoder::save`] as an f32 CPU model, refusing it unless
