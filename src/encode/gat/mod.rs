@@ -19,6 +19,18 @@
 //!
 //! Training: in-batch InfoNCE ([`info_nce`], paper eqs. 1–3), AdamW with a per-step cosine
 //! schedule ([`Trainer`]), deterministic from a seed.
+//!
+//! Default size ([`GatConfig::default`]): 384 → 4×256 (concat, ELU) → 4×256 (mean) → 1024,
+//! 2,498,816 parameters. Weight matrices are stored input-major (`[in, out]`, transposed with
+//! respect to PyTorch) under PyG-like names (`conv0.lin.weight`, `conv0.att_src`, …, `proj.weight`).
+//! Attention vectors are folded into the projections as block-diagonal matmuls; values and
+//! gradients are those of PyG's formulation (checked against finite differences and a
+//! hand-computed layer in `tests/gat.rs`).
+//!
+//! Cost is dominated by the node projections (`N × 1.4 M` multiply-adds for the default), so
+//! latency scales with `hidden`: `RAYON_NUM_THREADS=1 CANDLE_NUM_THREADS=1 cargo bench --bench gat`
+//! measured (2 shared cores, loaded) ≈2.5 ms per 16-node/24-edge graph alone and ≈1.6 ms per graph
+//! in batches of 32 for the default, ≈0.4 ms for `hidden = 64`.
 
 mod batch;
 mod config;
