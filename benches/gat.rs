@@ -120,10 +120,10 @@ fn bench(c: &mut Criterion) {
     });
     group.finish();
 
-    // A narrower variant (hidden 64 per head: 429,568 parameters) for the latency trade-off.
+    // A narrower variant (hidden 128 per head: 987,776 parameters) for the latency trade-off.
     let small = GatEncoder::new(
         GatConfig {
-            hidden: 64,
+            hidden: 128,
             ..GatConfig::default()
         },
         hashed.id(),
@@ -132,7 +132,7 @@ fn bench(c: &mut Criterion) {
     .expect("model");
     let one_small = small.tensors(&graphs[..1], &features).expect("batch");
     let batch_small = small.tensors(&graphs, &features).expect("batch");
-    let mut group = c.benchmark_group("gat_hidden64");
+    let mut group = c.benchmark_group("gat_hidden128");
     group.sample_size(30);
     group.warm_up_time(std::time::Duration::from_secs(1));
     group.measurement_time(std::time::Duration::from_secs(3));

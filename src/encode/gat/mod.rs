@@ -27,10 +27,11 @@
 //! gradients are those of PyG's formulation (checked against finite differences and a
 //! hand-computed layer in `tests/gat.rs`).
 //!
-//! Cost is dominated by the node projections (`N × 1.4 M` multiply-adds for the default), so
-//! latency scales with `hidden`: `RAYON_NUM_THREADS=1 CANDLE_NUM_THREADS=1 cargo bench --bench gat`
-//! measured (2 shared cores, loaded) ≈2.5 ms per 16-node/24-edge graph alone and ≈1.6 ms per graph
-//! in batches of 32 for the default, ≈0.4 ms for `hidden = 64`.
+//! Cost is dominated by streaming the weight matrices (single graph) and by the node
+//! projections (`N × 1.4 M` multiply-adds for the default, batched), so latency scales with
+//! `hidden`. `RAYON_NUM_THREADS=1 CANDLE_NUM_THREADS=1 cargo bench --bench gat` (bench profile, 2
+//! shared cores) measured, per 16-node/24-edge graph: default ≈2.6 ms alone, ≈1.65 ms each in a
+//! batch of 32; `hidden = 128` (987,776 parameters) ≈0.64 ms alone, ≈0.6 ms each batched.
 
 mod batch;
 mod config;
