@@ -8,6 +8,7 @@
 
 mod cache;
 mod error;
+pub mod gat;
 mod onnx;
 mod phrase;
 
