@@ -8,4 +8,5 @@ pub mod graph;
 pub mod kernel;
 pub mod parse;
 pub mod place;
+pub mod train;
 pub mod traversal;

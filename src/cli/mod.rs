@@ -1,6 +1,8 @@
 //! Command-line interface: `t2g <command>`; the binary only parses arguments and calls here.
 
+mod eval;
 mod graph;
+mod train;
 
 use std::path::PathBuf;
 
@@ -27,6 +29,10 @@ pub enum Command {
     /// Scene-graph tools: parse descriptions, merge frames, statistics, kernel.
     #[command(subcommand)]
     Graph(graph::GraphCommand),
+    /// Recall@K of every retrieval method on a database/query split.
+    Eval(eval::EvalArgs),
+    /// Train the GAT place encoder on a traversal (contrastive, InfoNCE).
+    Train(train::TrainArgs),
 }
 
 /// Run one command; the error is meant to be printed as a single line.
@@ -34,5 +40,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     let config = Config::load(cli.config.as_deref())?;
     match cli.command {
         Command::Graph(command) => graph::run(command, &config),
+        Command::Train(args) => train::run_train(args, &config),
+        Command::Eval(args) => eval::run_eval(args, &config),
     }
 }

@@ -3,7 +3,7 @@
 use crate::traversal::Location;
 
 /// Mean Earth radius (IUGG), metres.
-const EARTH_RADIUS_M: f64 = 6_371_008.8;
+pub const EARTH_RADIUS_M: f64 = 6_371_008.8;
 
 /// Haversine distance in metres between two WGS84 coordinates.
 pub fn haversine_m(a: Location, b: Location) -> f64 {

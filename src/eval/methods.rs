@@ -67,3 +67,47 @@ pub fn blend(a: &ScoreMatrix, b: &ScoreMatrix, alpha: f64) -> ScoreMatrix {
         })
         .collect()
 }
+
+/// Cosine scores of L2-normalised embeddings (dot products).
+pub fn embedding_scores(database: &[Vec<f32>], queries: &[Vec<f32>]) -> ScoreMatrix {
+    queries
+        .iter()
+        .map(|q| {
+            database
+                .iter()
+                .map(|d| {
+                    q.iter()
+                        .zip(d)
+                        .map(|(a, b)| f64::from(*a) * f64::from(*b))
+                        .sum()
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// The "mean phrase embedding" baseline: the L2-normalised mean of a place graph's node
+/// phrase vectors (the zero vector for an empty graph).
+pub fn mean_phrase_embeddings(
+    graphs: &[SceneGraph],
+    features: &dyn crate::encode::gat::PhraseFeatures,
+) -> anyhow::Result<Vec<Vec<f32>>> {
+    graphs
+        .iter()
+        .map(|g| {
+            let phrases: Vec<String> = g.nodes.iter().map(|n| n.phrase()).collect();
+            let refs: Vec<&str> = phrases.iter().map(String::as_str).collect();
+            let mut mean = vec![0f32; features.dim()];
+            for v in features.features(&refs)? {
+                for (m, x) in mean.iter_mut().zip(v) {
+                    *m += x;
+                }
+            }
+            let norm = mean.iter().map(|x| x * x).sum::<f32>().sqrt();
+            if norm > 0.0 {
+                mean.iter_mut().for_each(|x| *x /= norm);
+            }
+            Ok(mean)
+        })
+        .collect()
+}

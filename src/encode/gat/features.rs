@@ -126,6 +126,21 @@ impl PhraseFeatures for HashedBagOfWords {
     }
 }
 
+/// The project's phrase encoder as GAT input features.
+pub struct EncoderFeatures<E>(pub E);
+
+impl<E: crate::encode::PhraseEncoder> PhraseFeatures for EncoderFeatures<E> {
+    fn id(&self) -> &str {
+        self.0.id()
+    }
+    fn dim(&self) -> usize {
+        self.0.dim()
+    }
+    fn features(&self, phrases: &[&str]) -> anyhow::Result<Vec<Vec<f32>>> {
+        Ok(self.0.encode(phrases)?)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

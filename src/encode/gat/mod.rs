@@ -47,7 +47,7 @@ pub use batch::GraphTensors;
 pub use config::GatConfig;
 pub use conv::{Adjacency, GatConv};
 pub use error::GatError;
-pub use features::{FnFeatures, HashedBagOfWords, PhraseFeatures};
+pub use features::{EncoderFeatures, FnFeatures, HashedBagOfWords, PhraseFeatures};
 pub use loss::info_nce;
 pub use model::{CheckpointConfig, GatEncoder, TrainingMeta};
 pub use train::{TrainConfig, Trainer, cosine_lr};

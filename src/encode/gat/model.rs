@@ -344,6 +344,16 @@ impl GatEncoder {
 
     /// Writes `model.safetensors` and `config.json` into `dir` (created if missing).
     pub fn save(&self, dir: impl AsRef<Path>) -> Result<()> {
+        self.save_with_meta(dir, self.training.as_ref())
+    }
+
+    /// [`GatEncoder::save`] recording `training` as the checkpoint's training metadata (usable
+    /// while a [`super::Trainer`] borrows the model).
+    pub fn save_with_meta(
+        &self,
+        dir: impl AsRef<Path>,
+        training: Option<&TrainingMeta>,
+    ) -> Result<()> {
         let dir = dir.as_ref();
         std::fs::create_dir_all(dir)?;
         self.varmap.save(dir.join(WEIGHTS_FILE))?;
@@ -355,7 +365,7 @@ impl GatEncoder {
             out_dim: self.config.out_dim,
             parameter_count: self.parameter_count(),
             model: self.config.clone(),
-            training: self.training.clone(),
+            training: training.cloned(),
         };
         std::fs::write(
             dir.join(CONFIG_FILE),

@@ -12,40 +12,8 @@
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-/// Mean Earth radius (m) used by [`haversine_m`].
-pub const EARTH_RADIUS_M: f64 = 6_371_008.8;
-
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct LatLon {
-    pub lat: f64,
-    pub lon: f64,
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct FrameText {
-    #[serde(default)]
-    pub description: String,
-}
-
-/// One line of a traversal JSONL file.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct TraversalPlace {
-    pub place: String,
-    #[serde(default)]
-    pub traversal: String,
-    pub location: LatLon,
-    #[serde(default)]
-    pub frames: Vec<FrameText>,
-}
-
-/// Parses traversal JSONL (blank lines skipped); errors name the 1-based line.
-pub fn parse_jsonl(text: &str) -> anyhow::Result<Vec<TraversalPlace>> {
-    text.lines()
-        .enumerate()
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(i, l)| serde_json::from_str(l).map_err(|e| anyhow::anyhow!("line {}: {e}", i + 1)))
-        .collect()
-}
+use crate::eval::geo::{EARTH_RADIUS_M, haversine_m};
+use crate::traversal::{Location, PlaceRecord};
 
 /// SHA-256 (hex) of training data, for [`super::TrainingMeta::data_hash`].
 pub fn data_hash(bytes: &[u8]) -> String {
@@ -55,18 +23,9 @@ pub fn data_hash(bytes: &[u8]) -> String {
         .collect()
 }
 
-/// Great-circle distance in metres.
-pub fn haversine_m(a: LatLon, b: LatLon) -> f64 {
-    let (p1, p2) = (a.lat.to_radians(), b.lat.to_radians());
-    let dp = p2 - p1;
-    let dl = (b.lon - a.lon).to_radians();
-    let h = (dp / 2.0).sin().powi(2) + p1.cos() * p2.cos() * (dl / 2.0).sin().powi(2);
-    2.0 * EARTH_RADIUS_M * h.sqrt().min(1.0).asin()
-}
-
 /// All pairs `(i, j)`, `i < j`, with `haversine(locations[i], locations[j]) ≤ max_distance_m`,
 /// sorted. A latitude sweep keeps this near-linear for street-sampled data.
-pub fn nearby_pairs(locations: &[LatLon], max_distance_m: f64) -> Vec<(usize, usize)> {
+pub fn nearby_pairs(locations: &[Location], max_distance_m: f64) -> Vec<(usize, usize)> {
     let mut order: Vec<usize> = (0..locations.len()).collect();
     order.sort_by(|&a, &b| locations[a].lat.total_cmp(&locations[b].lat));
     // Latitude difference alone bounds the distance from below.
@@ -163,8 +122,8 @@ impl Default for PairOptions {
 }
 
 /// Nearby-place pairs (sorted) followed by frame-split pairs (by place).
-pub fn build_pairs(places: &[TraversalPlace], options: &PairOptions) -> Vec<PlacePair> {
-    let locations: Vec<LatLon> = places.iter().map(|p| p.location).collect();
+pub fn build_pairs(places: &[PlaceRecord], options: &PairOptions) -> Vec<PlacePair> {
+    let locations: Vec<Location> = places.iter().map(|p| p.location).collect();
     let all = |i: usize| (0..places[i].frames.len()).collect::<Vec<_>>();
     let mut pairs: Vec<PlacePair> = nearby_pairs(&locations, options.max_distance_m)
         .into_iter()
@@ -206,25 +165,26 @@ mod tests {
 {"place":"p3","traversal":"t","location":{"lat":40.710000,"lon":-74.000000},"frames":[{"description":"j"}]}
 "#;
 
+    fn parse_jsonl(text: &str) -> Vec<PlaceRecord> {
+        text.lines()
+            .enumerate()
+            .filter(|(_, l)| !l.trim().is_empty())
+            .map(|(i, l)| crate::traversal::parse_line(i + 1, l).expect("fixture line"))
+            .collect()
+    }
+
     #[test]
-    fn parses_fixture_and_measures_distances() {
-        let places = parse_jsonl(FIXTURE).unwrap();
+    fn fixture_neighbours_are_11_m_apart() {
+        let places = parse_jsonl(FIXTURE);
         assert_eq!(places.len(), 4);
-        assert_eq!(places[2].frames[1].description, "h");
         let d = haversine_m(places[0].location, places[1].location);
         assert!((d - 11.12).abs() < 0.01, "{d}");
-        assert!(
-            parse_jsonl("{\"place\":1}")
-                .unwrap_err()
-                .to_string()
-                .contains("line 1")
-        );
     }
 
     #[test]
     fn nearby_pairs_respect_the_radius() {
-        let places = parse_jsonl(FIXTURE).unwrap();
-        let locs: Vec<LatLon> = places.iter().map(|p| p.location).collect();
+        let places = parse_jsonl(FIXTURE);
+        let locs: Vec<Location> = places.iter().map(|p| p.location).collect();
         assert_eq!(nearby_pairs(&locs, 15.0), vec![(0, 1), (1, 2)]);
         assert_eq!(nearby_pairs(&locs, 25.0), vec![(0, 1), (0, 2), (1, 2)]);
         assert!(nearby_pairs(&locs, 5.0).is_empty());
@@ -257,7 +217,7 @@ mod tests {
 
     #[test]
     fn build_pairs_combines_both_sources() {
-        let places = parse_jsonl(FIXTURE).unwrap();
+        let places = parse_jsonl(FIXTURE);
         let pairs = build_pairs(&places, &PairOptions::default());
         let nearby: Vec<(usize, usize)> = pairs
             .iter()
