@@ -8,5 +8,6 @@ pub mod graph;
 pub mod kernel;
 pub mod parse;
 pub mod place;
+pub mod search;
 pub mod train;
 pub mod traversal;

@@ -1,0 +1,625 @@
+//! Explanations of a retrieval result: why a place matched (or failed to match) a query.
+//!
+//! For a (query, place) pair, [`explain`] computes
+//!
+//! - an optimal one-to-one **node correspondence** (Hungarian / Kuhn–Munkres assignment
+//!   maximising the total node similarity, kept only where the similarity reaches
+//!   [`ExplainOptions::threshold`]),
+//! - the query **relations that agree** with the place under that correspondence,
+//! - the **unmatched** objects on both sides,
+//! - the labelled **shortest-path features** both graphs share
+//!   ([`crate::kernel::shared_features`]),
+//! - the fused **score breakdown** `final = alpha·semantic + (1 − alpha)·structural`,
+//! - a deterministic one-paragraph **summary**, and (via [`Explanation::to_dot`]) a Graphviz
+//!   rendering of the two graphs side by side.
+
+use std::collections::{BTreeSet, HashMap};
+use std::fmt::Write as _;
+
+use pathfinding::kuhn_munkres::kuhn_munkres;
+use pathfinding::matrix::Matrix;
+use petgraph::graph::{DiGraph, NodeIndex};
+use petgraph::visit::EdgeRef as _;
+use serde::{Deserialize, Serialize};
+
+use crate::graph::{Node, SceneGraph};
+use crate::kernel::{SharedFeature, shared_features};
+
+/// Similarities are scaled by this factor and rounded to integers for the assignment.
+const WEIGHT_SCALE: f64 = 1e6;
+
+/// Errors building a [`ScoreBreakdown`].
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ExplainError {
+    #[error("alpha must be within [0, 1], got {0}")]
+    InvalidAlpha(f64),
+    #[error("{name} score must be finite, got {value}")]
+    NonFinite { name: &'static str, value: f64 },
+}
+
+/// The fused retrieval score, split into its two weighted parts.
+///
+/// `final` (Rust field `final_score`) is computed as `semantic_part + structural_part`, so
+/// the breakdown is exactly additive.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ScoreBreakdown {
+    pub semantic: f64,
+    pub structural: f64,
+    pub alpha: f64,
+    /// `alpha · semantic`.
+    pub semantic_part: f64,
+    /// `(1 − alpha) · structural`.
+    pub structural_part: f64,
+    /// `semantic_part + structural_part`.
+    #[serde(rename = "final")]
+    pub final_score: f64,
+}
+
+impl ScoreBreakdown {
+    /// Breaks down `alpha·semantic + (1 − alpha)·structural`.
+    ///
+    /// Fails if either score or `alpha` is not finite, or `alpha` is outside `[0, 1]`.
+    pub fn new(semantic: f64, structural: f64, alpha: f64) -> Result<Self, ExplainError> {
+        if !semantic.is_finite() {
+            return Err(ExplainError::NonFinite {
+                name: "semantic",
+                value: semantic,
+            });
+        }
+        if !structural.is_finite() {
+            return Err(ExplainError::NonFinite {
+                name: "structural",
+                value: structural,
+            });
+        }
+        if !(0.0..=1.0).contains(&alpha) {
+            // Also rejects NaN.
+            return Err(ExplainError::InvalidAlpha(alpha));
+        }
+        let semantic_part = alpha * semantic;
+        let structural_part = (1.0 - alpha) * structural;
+        Ok(Self {
+            semantic,
+            structural,
+            alpha,
+            semantic_part,
+            structural_part,
+            final_score: semantic_part + structural_part,
+        })
+    }
+}
+
+/// Options of [`explain`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExplainOptions {
+    /// Minimum node similarity for an assigned pair to count as a correspondence.
+    pub threshold: f64,
+    /// Maximum number of items listed per category in the summary ("and N more").
+    pub max_summary_items: usize,
+}
+
+impl Default for ExplainOptions {
+    fn default() -> Self {
+        Self {
+            threshold: 0.5,
+            max_summary_items: 5,
+        }
+    }
+}
+
+/// A query node matched to a place node.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Correspondence {
+    pub query_node: String,
+    pub place_node: String,
+    pub query_label: String,
+    pub place_label: String,
+    pub query_phrase: String,
+    pub place_phrase: String,
+    pub similarity: f64,
+}
+
+/// A node by id, with its label and phrase.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct NodeRef {
+    pub id: String,
+    pub label: String,
+    pub phrase: String,
+}
+
+/// An edge by endpoint ids and relation.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct EdgeRef {
+    pub source: String,
+    pub target: String,
+    pub relation: String,
+}
+
+/// A query relation that holds at the place under the node correspondence.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct EdgeMatch {
+    pub query_edge: EdgeRef,
+    pub place_edge: EdgeRef,
+    /// `true` when the place states the same fact the other way round (`a left of b` in
+    /// the query, `b right of a` at the place).
+    pub inverse: bool,
+}
+
+/// Why a place scored as it did against a query.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Explanation {
+    /// Matched node pairs, in query node order.
+    pub correspondences: Vec<Correspondence>,
+    /// Agreeing relations, in query edge order.
+    pub matched_edges: Vec<EdgeMatch>,
+    /// Query nodes without a correspondence, in query order.
+    pub unmatched_query_nodes: Vec<NodeRef>,
+    /// Place nodes without a correspondence, in place order.
+    pub unmatched_place_nodes: Vec<NodeRef>,
+    /// Labelled shortest-path features of both graphs, largest contribution first.
+    pub shared_sp_features: Vec<SharedFeature>,
+    pub score: ScoreBreakdown,
+    /// One human-readable paragraph.
+    pub summary: String,
+}
+
+/// Default lexical node similarity, in `[0, 1]`:
+///
+/// `0.6 · [labels equal] + 0.4 · attribute similarity`, where
+///
+/// - labels are compared trimmed and case-insensitively;
+/// - attribute similarity is the Jaccard index of the lower-cased attribute **word** sets
+///   (attributes split on whitespace, surrounding punctuation such as quotes stripped; two
+///   empty sets count as identical, 1.0);
+/// - **signage bonus**: if both nodes carry quoted signage text (attributes containing `"`)
+///   and the sets of quoted texts are equal (case-insensitively), the attribute similarity is
+///   1.0 regardless of the other attributes: readable text is the strongest cue there is.
+pub fn lexical_similarity(a: &Node, b: &Node) -> f64 {
+    let label = if a.label.trim().to_lowercase() == b.label.trim().to_lowercase() {
+        1.0
+    } else {
+        0.0
+    };
+    let signs_a = signage(a);
+    let signs_b = signage(b);
+    let attributes = if !signs_a.is_empty() && signs_a == signs_b {
+        1.0
+    } else {
+        jaccard(&attribute_words(a), &attribute_words(b))
+    };
+    0.6 * label + 0.4 * attributes
+}
+
+fn attribute_words(n: &Node) -> BTreeSet<String> {
+    n.attributes
+        .iter()
+        .flat_map(|a| a.split_whitespace())
+        .map(|w| {
+            w.trim_matches(|c: char| !c.is_alphanumeric())
+                .to_lowercase()
+        })
+        .filter(|w| !w.is_empty())
+        .collect()
+}
+
+/// Quoted texts of a node's signage attributes (`"joe's diner"` → `joe's diner`).
+fn signage(n: &Node) -> BTreeSet<String> {
+    n.attributes
+        .iter()
+        .filter(|a| a.contains('"'))
+        .map(|a| {
+            a.split_whitespace()
+                .collect::<Vec<_>>()
+                .join(" ")
+                .trim_matches(|c: char| c == '"' || c.is_whitespace())
+                .to_lowercase()
+        })
+        .collect()
+}
+
+fn jaccard(a: &BTreeSet<String>, b: &BTreeSet<String>) -> f64 {
+    let union = a.union(b).count();
+    if union == 0 {
+        return 1.0;
+    }
+    a.intersection(b).count() as f64 / union as f64
+}
+
+/// Normalises a relation for comparison (trimmed, lower-cased, single spaces).
+fn norm_relation(r: &str) -> String {
+    r.split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ")
+        .to_lowercase()
+}
+
+/// The relation stating the same fact with source and target swapped, if known.
+///
+/// `left of` ↔ `right of`, `in front of` ↔ `behind`, `above` ↔ `below`; the symmetric
+/// relations `next to`, `near`, `beside` and `adjacent to` are their own inverse.
+fn inverse_relation(r: &str) -> Option<&'static str> {
+    Some(match r {
+        "left of" => "right of",
+        "right of" => "left of",
+        "in front of" => "behind",
+        "behind" => "in front of",
+        "above" => "below",
+        "below" => "above",
+        "next to" => "next to",
+        "near" => "near",
+        "beside" => "beside",
+        "adjacent to" => "adjacent to",
+        _ => return None,
+    })
+}
+
+/// Optimal assignment: `(query index, place index)` pairs maximising total similarity.
+fn assign(sim: &[Vec<f64>], rows: usize, cols: usize) -> Vec<(usize, usize)> {
+    if rows == 0 || cols == 0 {
+        return Vec::new();
+    }
+    let weight = |i: usize, j: usize| -> i64 {
+        let s = sim[i][j];
+        let s = if s.is_finite() {
+            s.clamp(-1.0, 1.0)
+        } else {
+            0.0
+        };
+        (s * WEIGHT_SCALE).round() as i64
+    };
+    if rows <= cols {
+        let m = Matrix::from_fn(rows, cols, |(i, j)| weight(i, j));
+        let (_, assignment) = kuhn_munkres(&m);
+        assignment.into_iter().enumerate().collect()
+    } else {
+        // kuhn_munkres needs rows ≤ columns: assign place nodes to query nodes instead.
+        let m = Matrix::from_fn(cols, rows, |(j, i)| weight(i, j));
+        let (_, assignment) = kuhn_munkres(&m);
+        let mut pairs: Vec<(usize, usize)> = assignment
+            .into_iter()
+            .enumerate()
+            .map(|(j, i)| (i, j))
+            .collect();
+        pairs.sort_unstable();
+        pairs
+    }
+}
+
+fn node_ref(n: &Node) -> NodeRef {
+    NodeRef {
+        id: n.id.clone(),
+        label: n.label.clone(),
+        phrase: n.phrase(),
+    }
+}
+
+fn edge_ref(e: &crate::graph::Edge) -> EdgeRef {
+    EdgeRef {
+        source: e.source.clone(),
+        target: e.target.clone(),
+        relation: e.relation.clone(),
+    }
+}
+
+/// Explains the match between `query` and `place`.
+///
+/// `similarity` scores a (query node, place node) pair, expected in `[-1, 1]` (the service
+/// passes phrase-embedding cosine; [`lexical_similarity`] is a model-free default).
+pub fn explain(
+    query: &SceneGraph,
+    place: &SceneGraph,
+    score: ScoreBreakdown,
+    similarity: &dyn Fn(&Node, &Node) -> f64,
+    options: &ExplainOptions,
+) -> Explanation {
+    let (nq, np) = (query.nodes.len(), place.nodes.len());
+    let sim: Vec<Vec<f64>> = query
+        .nodes
+        .iter()
+        .map(|q| place.nodes.iter().map(|p| similarity(q, p)).collect())
+        .collect();
+
+    let mut q_matched = vec![false; nq];
+    let mut p_matched = vec![false; np];
+    let mut correspondences = Vec::new();
+    // Query node id → place node id (first occurrence of an id wins).
+    let mut mapping: HashMap<&str, &str> = HashMap::new();
+    for (i, j) in assign(&sim, nq, np) {
+        let s = sim[i][j];
+        if !(s.is_finite() && s >= options.threshold) {
+            continue;
+        }
+        let (q, p) = (&query.nodes[i], &place.nodes[j]);
+        q_matched[i] = true;
+        p_matched[j] = true;
+        mapping.entry(q.id.as_str()).or_insert(p.id.as_str());
+        correspondences.push(Correspondence {
+            query_node: q.id.clone(),
+            place_node: p.id.clone(),
+            query_label: q.label.clone(),
+            place_label: p.label.clone(),
+            query_phrase: q.phrase(),
+            place_phrase: p.phrase(),
+            similarity: s,
+        });
+    }
+
+    let mut matched_edges = Vec::new();
+    for qe in &query.edges {
+        let (Some(&s), Some(&t)) = (
+            mapping.get(qe.source.as_str()),
+            mapping.get(qe.target.as_str()),
+        ) else {
+            continue;
+        };
+        let rel = norm_relation(&qe.relation);
+        let direct = place
+            .edges
+            .iter()
+            .find(|pe| pe.source == s && pe.target == t && norm_relation(&pe.relation) == rel);
+        let found = match direct {
+            Some(pe) => Some((pe, false)),
+            None => inverse_relation(&rel).and_then(|inv| {
+                place
+                    .edges
+                    .iter()
+                    .find(|pe| {
+                        pe.source == t && pe.target == s && norm_relation(&pe.relation) == inv
+                    })
+                    .map(|pe| (pe, true))
+            }),
+        };
+        if let Some((pe, inverse)) = found {
+            matched_edges.push(EdgeMatch {
+                query_edge: edge_ref(qe),
+                place_edge: edge_ref(pe),
+                inverse,
+            });
+        }
+    }
+
+    let unmatched = |g: &SceneGraph, matched: &[bool]| -> Vec<NodeRef> {
+        g.nodes
+            .iter()
+            .zip(matched)
+            .filter(|(_, m)| !**m)
+            .map(|(n, _)| node_ref(n))
+            .collect()
+    };
+    let mut explanation = Explanation {
+        correspondences,
+        matched_edges,
+        unmatched_query_nodes: unmatched(query, &q_matched),
+        unmatched_place_nodes: unmatched(place, &p_matched),
+        shared_sp_features: shared_features(query, place),
+        score,
+        summary: String::new(),
+    };
+    explanation.summary = summarise(&explanation, query, options.max_summary_items);
+    explanation
+}
+
+/// Joins at most `max` items with ", ", appending "and N more" for the rest.
+fn list(items: &[String], max: usize) -> String {
+    let max = max.max(1);
+    let mut out = items[..items.len().min(max)].join(", ");
+    if items.len() > max {
+        let _ = write!(out, " and {} more", items.len() - max);
+    }
+    out
+}
+
+fn summarise(e: &Explanation, query: &SceneGraph, max: usize) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    let nq = query.nodes.len();
+    if nq == 0 {
+        parts.push("The query has no objects.".to_owned());
+    } else if e.correspondences.is_empty() {
+        parts.push(format!("Matched 0 of {nq} query objects."));
+    } else {
+        let items: Vec<String> = e
+            .correspondences
+            .iter()
+            .map(|c| {
+                format!(
+                    "{} ↔ {} ({:.2})",
+                    c.query_phrase, c.place_phrase, c.similarity
+                )
+            })
+            .collect();
+        parts.push(format!(
+            "Matched {} of {nq} query objects: {}.",
+            e.correspondences.len(),
+            list(&items, max)
+        ));
+    }
+
+    if !query.edges.is_empty() {
+        let phrase_of = |id: &str| {
+            query
+                .nodes
+                .iter()
+                .find(|n| n.id == id)
+                .map_or_else(|| id.to_owned(), Node::phrase)
+        };
+        let n = e.matched_edges.len();
+        if n == 0 {
+            parts.push("No query relations agree.".to_owned());
+        } else {
+            let items: Vec<String> = e
+                .matched_edges
+                .iter()
+                .map(|m| {
+                    format!(
+                        "{} {} {}",
+                        phrase_of(&m.query_edge.source),
+                        m.query_edge.relation,
+                        phrase_of(&m.query_edge.target)
+                    )
+                })
+                .collect();
+            let verb = if n == 1 {
+                "relation agrees"
+            } else {
+                "relations agree"
+            };
+            parts.push(format!("{n} {verb} ({}).", list(&items, max)));
+        }
+    }
+
+    if !e.unmatched_query_nodes.is_empty() {
+        let items: Vec<String> = e
+            .unmatched_query_nodes
+            .iter()
+            .map(|n| n.phrase.clone())
+            .collect();
+        parts.push(format!("Not found at this place: {}.", list(&items, max)));
+    }
+
+    let s = &e.score;
+    parts.push(format!(
+        "Score {:.3} = {:.2} × semantic {:.3} + {:.2} × structural {:.3}.",
+        s.final_score,
+        s.alpha,
+        s.semantic,
+        1.0 - s.alpha,
+        s.structural
+    ));
+    parts.join(" ")
+}
+
+/// Escapes a string for a double-quoted DOT identifier.
+fn dot_escape(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    for c in s.chars() {
+        match c {
+            '\\' => out.push_str("\\\\"),
+            '"' => out.push_str("\\\""),
+            '\n' => out.push_str("\\n"),
+            '\r' => {}
+            c => out.push(c),
+        }
+    }
+    out
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Side {
+    Query,
+    Place,
+}
+
+struct DotNode {
+    side: Side,
+    index: usize,
+    label: String,
+}
+
+enum DotEdge {
+    Relation { label: String, matched: bool },
+    Correspondence(f64),
+}
+
+impl Explanation {
+    /// Graphviz DOT of the two graphs side by side: a `cluster_query` and a `cluster_place`
+    /// subgraph (node labels = phrases, edge labels = relations, agreeing query relations in
+    /// bold), with dashed, undirected edges labelled with the similarity linking
+    /// corresponding nodes.
+    ///
+    /// `query` and `place` must be the graphs this explanation was built from. Edges whose
+    /// endpoints are not nodes of their graph are skipped.
+    pub fn to_dot(&self, query: &SceneGraph, place: &SceneGraph) -> String {
+        let mut g: DiGraph<DotNode, DotEdge> = DiGraph::new();
+        let add_side = |g: &mut DiGraph<DotNode, DotEdge>, side: Side, sg: &SceneGraph| {
+            let ids: Vec<NodeIndex> = sg
+                .nodes
+                .iter()
+                .enumerate()
+                .map(|(index, n)| {
+                    g.add_node(DotNode {
+                        side,
+                        index,
+                        label: n.phrase(),
+                    })
+                })
+                .collect();
+            let by_id = |id: &str| sg.index_of(id).map(|i| ids[i]);
+            for e in &sg.edges {
+                if let (Some(s), Some(t)) = (by_id(&e.source), by_id(&e.target)) {
+                    let matched = side == Side::Query
+                        && self.matched_edges.iter().any(|m| {
+                            m.query_edge.source == e.source
+                                && m.query_edge.target == e.target
+                                && m.query_edge.relation == e.relation
+                        });
+                    g.add_edge(
+                        s,
+                        t,
+                        DotEdge::Relation {
+                            label: e.relation.clone(),
+                            matched,
+                        },
+                    );
+                }
+            }
+            ids
+        };
+        let q_ids = add_side(&mut g, Side::Query, query);
+        let p_ids = add_side(&mut g, Side::Place, place);
+        for c in &self.correspondences {
+            if let (Some(qi), Some(pi)) =
+                (query.index_of(&c.query_node), place.index_of(&c.place_node))
+            {
+                g.add_edge(q_ids[qi], p_ids[pi], DotEdge::Correspondence(c.similarity));
+            }
+        }
+
+        let name = |n: &DotNode| match n.side {
+            Side::Query => format!("q{}", n.index),
+            Side::Place => format!("p{}", n.index),
+        };
+        let mut out = String::from("digraph explanation {\n");
+        out.push_str("  rankdir=LR;\n  node [shape=box];\n");
+        for (side, cluster, title) in [
+            (Side::Query, "cluster_query", "query"),
+            (Side::Place, "cluster_place", "place"),
+        ] {
+            let _ = writeln!(out, "  subgraph {cluster} {{");
+            let _ = writeln!(out, "    label=\"{title}\";");
+            for ix in g.node_indices().filter(|&ix| g[ix].side == side) {
+                let n = &g[ix];
+                let _ = writeln!(out, "    {} [label=\"{}\"];", name(n), dot_escape(&n.label));
+            }
+            for e in g.edge_references() {
+                if let DotEdge::Relation { label, matched } = e.weight()
+                    && g[e.source()].side == side
+                {
+                    let bold = if *matched { ", style=bold" } else { "" };
+                    let _ = writeln!(
+                        out,
+                        "    {} -> {} [label=\"{}\"{bold}];",
+                        name(&g[e.source()]),
+                        name(&g[e.target()]),
+                        dot_escape(label)
+                    );
+                }
+            }
+            out.push_str("  }\n");
+        }
+        for e in g.edge_references() {
+            if let DotEdge::Correspondence(s) = e.weight() {
+                let _ = writeln!(
+                    out,
+                    "  {} -> {} [style=dashed, dir=none, constraint=false, label=\"{s:.2}\"];",
+                    name(&g[e.source()]),
+                    name(&g[e.target()])
+                );
+            }
+        }
+        out.push_str("}\n");
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests;
