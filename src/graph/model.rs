@@ -81,6 +81,23 @@ impl SceneGraph {
         self.nodes.is_empty()
     }
 
+    /// A graph from `(id, label, attributes)` and `(source, target, relation)` tuples, for
+    /// fixtures and examples.
+    pub fn from_parts(nodes: &[(&str, &str, &[&str])], edges: &[(&str, &str, &str)]) -> Self {
+        Self {
+            nodes: nodes
+                .iter()
+                .map(|(id, label, attrs)| {
+                    Node::new(*id, *label, attrs.iter().map(|a| a.to_string()).collect())
+                })
+                .collect(),
+            edges: edges
+                .iter()
+                .map(|(s, t, r)| Edge::new(*s, *t, *r))
+                .collect(),
+        }
+    }
+
     /// Position of the node with `id`, if any.
     pub fn index_of(&self, id: &str) -> Option<usize> {
         self.nodes.iter().position(|n| n.id == id)

@@ -122,19 +122,10 @@ pub fn validate(graph: &SceneGraph, limits: &GraphLimits) -> Result<(), GraphErr
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::graph::{Edge, Node};
-
     fn graph(nodes: &[(&str, &str)], edges: &[(&str, &str, &str)]) -> SceneGraph {
-        SceneGraph {
-            nodes: nodes
-                .iter()
-                .map(|(id, label)| Node::new(*id, *label, vec![]))
-                .collect(),
-            edges: edges
-                .iter()
-                .map(|(s, t, r)| Edge::new(*s, *t, *r))
-                .collect(),
-        }
+        let nodes: Vec<(&str, &str, &[&str])> =
+            nodes.iter().map(|(i, l)| (*i, *l, &[][..])).collect();
+        SceneGraph::from_parts(&nodes, edges)
     }
 
     #[test]

@@ -218,19 +218,9 @@ pub fn score_by_style(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::graph::{Edge, Node};
 
     fn g(nodes: &[(&str, &str, &[&str])], edges: &[(&str, &str, &str)]) -> SceneGraph {
-        SceneGraph {
-            nodes: nodes
-                .iter()
-                .map(|(id, l, a)| Node::new(*id, *l, a.iter().map(|s| s.to_string()).collect()))
-                .collect(),
-            edges: edges
-                .iter()
-                .map(|(s, t, r)| Edge::new(*s, *t, *r))
-                .collect(),
-        }
+        SceneGraph::from_parts(nodes, edges)
     }
 
     #[test]
