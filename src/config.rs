@@ -11,6 +11,7 @@ use thiserror::Error;
 
 use crate::graph::merge::MergeOptions;
 use crate::graph::{GraphError, GraphLimits, NormalizeOptions, Vocabulary};
+use crate::search::alpha::{AlphaConfig, AlphaStrategy};
 
 /// The file read when no `--config` is given, relative to the working directory.
 pub const DEFAULT_CONFIG_PATH: &str = "config/default.toml";
@@ -30,6 +31,14 @@ pub enum ConfigError {
 pub struct Config {
     pub graph: GraphConfig,
     pub kernel: KernelConfig,
+    pub search: SearchConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SearchConfig {
+    /// How α in `α·semantic + (1−α)·structural` is chosen.
+    pub alpha: AlphaConfig,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -115,6 +124,8 @@ impl Config {
                 "graph.merge_threshold must be within [0, 1], got {t}"
             )));
         }
+        AlphaStrategy::from_config(&self.search.alpha.strategy, &self.search.alpha)
+            .map_err(|e| ConfigError::Invalid(format!("search.alpha: {e}")))?;
         Ok(())
     }
 

@@ -12,11 +12,14 @@ use crate::encode::gat::{EncoderFeatures, GatEncoder, PhraseFeatures};
 use crate::encode::{CachedEncoder, OnnxPhraseEncoder};
 use crate::eval::dataset::Side;
 use crate::eval::methods::{
-    ScoreMatrix, blend, embedding_scores, graph_tfidf, mean_phrase_embeddings, raw_tfidf, sp_kernel,
+    ScoreMatrix, blend, blend_per_query, embedding_scores, graph_tfidf, mean_phrase_embeddings,
+    raw_tfidf, sp_kernel,
 };
 use crate::eval::recall::{GroundTruth, recall_at_k, top_k};
+use crate::graph::stats::stats;
 use crate::graph::tfidf::TfidfOptions;
 use crate::place::PlaceBuilder;
+use crate::search::alpha::AlphaStrategy;
 use crate::train::embed_all;
 
 #[derive(Debug, Args)]
@@ -112,6 +115,19 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
         "constant 1.0",
         &gat_scores(&untrained, &database, &queries, &features)?,
     );
+    for name in ["constant", "threshold", "logistic"] {
+        let strategy = AlphaStrategy::from_config(name, &config.search.alpha)?;
+        let alphas: Vec<f64> = queries
+            .graphs
+            .iter()
+            .map(|g| strategy.choose(&stats(g)).alpha)
+            .collect();
+        add(
+            &format!("gat+sp {name}"),
+            name,
+            &blend_per_query(&gat, &sp, &alphas),
+        );
+    }
     for tenth in 0..=10 {
         let alpha = f64::from(tenth) / 10.0;
         add(

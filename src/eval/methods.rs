@@ -111,3 +111,17 @@ pub fn mean_phrase_embeddings(
         })
         .collect()
 }
+
+/// `alphas[q]·a + (1−alphas[q])·b` for each query row `q` (per-query α strategies).
+pub fn blend_per_query(a: &ScoreMatrix, b: &ScoreMatrix, alphas: &[f64]) -> ScoreMatrix {
+    a.iter()
+        .zip(b)
+        .zip(alphas)
+        .map(|((ra, rb), alpha)| {
+            ra.iter()
+                .zip(rb)
+                .map(|(x, y)| alpha * x + (1.0 - alpha) * y)
+                .collect()
+        })
+        .collect()
+}

@@ -3,6 +3,7 @@
 //! - [`explain`]: why a place matched a query (node correspondences, agreeing relations,
 //!   shared shortest-path features and the fused score breakdown).
 
+pub mod alpha;
 pub mod explain;
 
 pub use explain::{
