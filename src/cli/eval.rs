@@ -91,11 +91,8 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
         "-",
         &raw_tfidf(&database, &queries, TfidfOptions::bigram_baseline()),
     );
-    add(
-        "tfidf-graph",
-        "-",
-        &graph_tfidf(&database, &queries, TfidfOptions::default()),
-    );
+    let lexical = graph_tfidf(&database, &queries, TfidfOptions::default());
+    add("tfidf-graph", "-", &lexical);
     let sp = sp_kernel(&database, &queries, config.kernel.labelled);
     add("sp-kernel", "constant 0.0", &sp);
 
@@ -134,6 +131,17 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
             &format!("gat+sp alpha={alpha:.1}"),
             &format!("constant {alpha:.1}"),
             &blend(&gat, &sp, alpha),
+        );
+    }
+
+    // Further evidence (reported separately from the paper's two-term fusion): lexical overlap
+    // of the place graphs' node phrases, which carry signage text and no transient object.
+    for lexical_weight in [0.5, 0.6, 0.7, 0.8] {
+        let semantic_lexical = blend(&lexical, &gat, lexical_weight);
+        add(
+            &format!("gat+lexical {lexical_weight:.1}+sp 0.1"),
+            "constant 0.9",
+            &blend(&semantic_lexical, &sp, 0.9),
         );
     }
 
