@@ -59,6 +59,7 @@ struct Output {
     queries: usize,
     queries_without_positive: usize,
     radius_m: f64,
+    frame_reversal_identical: bool,
     rows: Vec<Row>,
 }
 
@@ -145,10 +146,30 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
         );
     }
 
+    // Robustness of the best fused configuration: the same queries seen through fewer frames,
+    // and with their frames reversed (the place graph is canonical, so scores must not move).
+    let fused = |q: &Side| -> anyhow::Result<ScoreMatrix> {
+        let gat = gat_scores(&model, &database, q, &features)?;
+        let lexical = graph_tfidf(&database, q, TfidfOptions::default());
+        let sp = sp_kernel(&database, q, config.kernel.labelled);
+        Ok(blend(&blend(&lexical, &gat, 0.7), &sp, 0.9))
+    };
+    for frames in [1, 2] {
+        let partial = queries.with_frames(frames, &builder)?;
+        add(
+            &format!("gat+lexical 0.7+sp 0.1, {frames} frame(s)"),
+            "constant 0.9",
+            &fused(&partial)?,
+        );
+    }
+    let reversed_identical = fused(&queries.reversed(&builder)?)? == fused(&queries)?;
+    println!("frame reversal: scores identical = {reversed_identical}");
+
     let out = Output {
         queries: queries.records.len(),
         queries_without_positive: truth.queries_without_positive(),
         radius_m: args.radius_m,
+        frame_reversal_identical: reversed_identical,
         rows,
     };
     print_table(&out, &args.k);
@@ -176,7 +197,7 @@ fn print_table(out: &Output, ks: &[usize]) {
         out.queries, out.queries_without_positive, out.radius_m
     );
     let header: Vec<String> = ks.iter().map(|k| format!("R@{k:<3}")).collect();
-    println!("{:28} {:14} {}", "method", "alpha", header.join(" "));
+    println!("{:40} {:14} {}", "method", "alpha", header.join(" "));
     for row in &out.rows {
         let cells: Vec<String> = ks
             .iter()
