@@ -209,7 +209,7 @@ fn print_table(out: &Output, ks: &[usize]) {
             })
             .collect();
         println!(
-            "{:28} {:14} {}",
+            "{:40} {:14} {}",
             row.name,
             row.alpha_strategy,
             cells.join(" ")
