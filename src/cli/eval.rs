@@ -162,7 +162,9 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
             &fused(&partial)?,
         );
     }
-    let reversed_identical = fused(&queries.reversed(&builder)?)? == fused(&queries)?;
+    // The full-query scores are already at hand: only the reversed side is scored anew.
+    let full = blend(&blend(&lexical, &gat, 0.7), &sp, 0.9);
+    let reversed_identical = fused(&queries.reversed(&builder)?)? == full;
     println!("frame reversal: scores identical = {reversed_identical}");
 
     let out = Output {

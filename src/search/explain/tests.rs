@@ -37,6 +37,17 @@ fn score() -> ScoreBreakdown {
     ScoreBreakdown::new(0.75, 0.56, 0.8).expect("valid score")
 }
 
+/// The explanation with the fixture score, lexical similarity and default options.
+fn explain_default(query: &SceneGraph, place: &SceneGraph) -> Explanation {
+    explain(
+        query,
+        place,
+        score(),
+        &lexical_similarity,
+        &ExplainOptions::default(),
+    )
+}
+
 fn ids(c: &[Correspondence]) -> Vec<(&str, &str)> {
     c.iter()
         .map(|c| (c.query_node.as_str(), c.place_node.as_str()))
@@ -80,13 +91,7 @@ fn quoted_signage_counts_fully() {
 #[test]
 fn church_park_gas_station_vs_church_park_bench() {
     let (query, place) = query_place();
-    let e = explain(
-        &query,
-        &place,
-        score(),
-        &lexical_similarity,
-        &ExplainOptions::default(),
-    );
+    let e = explain_default(&query, &place);
     assert_eq!(ids(&e.correspondences), vec![("q1", "p1"), ("q2", "p2")]);
     let church = &e.correspondences[0];
     assert_eq!(church.query_phrase, "red brick church");
@@ -166,13 +171,7 @@ fn inverse_relations_match_swapped_direction() {
             ("y", "w", "right of"), // contradicts b left of d
         ],
     );
-    let e = explain(
-        &query,
-        &place,
-        score(),
-        &lexical_similarity,
-        &ExplainOptions::default(),
-    );
+    let e = explain_default(&query, &place);
     assert_eq!(e.correspondences.len(), 4);
     let got: Vec<(&str, &str, bool)> = e
         .matched_edges
@@ -354,13 +353,7 @@ fn score_rejects_invalid_inputs() {
 #[test]
 fn summary_contents() {
     let (query, place) = query_place();
-    let e = explain(
-        &query,
-        &place,
-        score(),
-        &lexical_similarity,
-        &ExplainOptions::default(),
-    );
+    let e = explain_default(&query, &place);
     assert_eq!(
         e.summary,
         "Matched 2 of 3 query objects: red brick church ↔ red brick church (1.00), \
@@ -387,13 +380,7 @@ fn summary_truncates_long_lists() {
             .collect(),
         &[],
     );
-    let e = explain(
-        &query,
-        &place,
-        score(),
-        &lexical_similarity,
-        &ExplainOptions::default(),
-    );
+    let e = explain_default(&query, &place);
     assert_eq!(e.correspondences.len(), 7);
     assert!(
         e.summary.starts_with(
@@ -403,26 +390,14 @@ fn summary_truncates_long_lists() {
         "{}",
         e.summary
     );
-    let again = explain(
-        &query,
-        &place,
-        score(),
-        &lexical_similarity,
-        &ExplainOptions::default(),
-    );
+    let again = explain_default(&query, &place);
     assert_eq!(e.summary, again.summary);
 }
 
 #[test]
 fn serde_field_names_are_stable() {
     let (query, place) = query_place();
-    let e = explain(
-        &query,
-        &place,
-        score(),
-        &lexical_similarity,
-        &ExplainOptions::default(),
-    );
+    let e = explain_default(&query, &place);
     let json = serde_json::to_value(&e).expect("serialise");
     for key in [
         "correspondences",
@@ -465,13 +440,7 @@ fn dot_is_well_formed_and_escaped() {
         ],
         &[("p2", "p1", "below"), ("p3", "p2", "near")],
     );
-    let e = explain(
-        &query,
-        &place,
-        score(),
-        &lexical_similarity,
-        &ExplainOptions::default(),
-    );
+    let e = explain_default(&query, &place);
     assert_eq!(e.matched_edges.len(), 1);
     let dot = e.to_dot(&query, &place);
     assert!(dot.starts_with("digraph"), "{dot}");
