@@ -11,7 +11,8 @@ use thiserror::Error;
 
 use crate::graph::merge::MergeOptions;
 use crate::graph::{GraphError, GraphLimits, NormalizeOptions, Vocabulary};
-use crate::search::alpha::{AlphaConfig, AlphaStrategy};
+use crate::search::alpha::AlphaStrategy;
+pub use crate::search::config::SearchConfig;
 
 /// The file read when no `--config` is given, relative to the working directory.
 pub const DEFAULT_CONFIG_PATH: &str = "config/default.toml";
@@ -32,13 +33,6 @@ pub struct Config {
     pub graph: GraphConfig,
     pub kernel: KernelConfig,
     pub search: SearchConfig,
-}
-
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct SearchConfig {
-    /// How α in `α·semantic + (1−α)·structural` is chosen.
-    pub alpha: AlphaConfig,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -126,6 +120,7 @@ impl Config {
         }
         AlphaStrategy::from_config(&self.search.alpha.strategy, &self.search.alpha)
             .map_err(|e| ConfigError::Invalid(format!("search.alpha: {e}")))?;
+        self.search.validate().map_err(ConfigError::Invalid)?;
         Ok(())
     }
 

@@ -9,7 +9,7 @@
 //! - the **unmatched** objects on both sides,
 //! - the labelled **shortest-path features** both graphs share
 //!   ([`crate::kernel::shared_features`]),
-//! - the fused **score breakdown** `final = alpha·semantic + (1 − alpha)·structural`,
+//! - the fused **score breakdown** `final = alpha·[(1 − λ)·semantic + λ·lexical] + (1 − alpha)·structural`,
 //! - a deterministic one-paragraph **summary**, and (via [`Explanation::to_dot`]) a Graphviz
 //!   rendering of the two graphs side by side.
 
@@ -33,24 +33,39 @@ const WEIGHT_SCALE: f64 = 1e6;
 pub enum ExplainError {
     #[error("alpha must be within [0, 1], got {0}")]
     InvalidAlpha(f64),
+    #[error("lexical weight must be within [0, 1], got {0}")]
+    InvalidLexicalWeight(f64),
     #[error("{name} score must be finite, got {value}")]
     NonFinite { name: &'static str, value: f64 },
 }
 
-/// The fused retrieval score, split into its two weighted parts.
+/// The fused retrieval score, split into its weighted parts.
 ///
-/// `final` (Rust field `final_score`) is computed as `semantic_part + structural_part`, so
-/// the breakdown is exactly additive.
+/// `final = alpha·[(1 − λ)·semantic + λ·lexical] + (1 − alpha)·structural`, where `λ` is
+/// `lexical_weight` (0 gives the paper's two-term fusion). `final` (Rust field `final_score`)
+/// is computed as `semantic_part + lexical_part + structural_part`, so the breakdown is exactly
+/// additive.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ScoreBreakdown {
+    /// Cosine of the learned graph embeddings.
     pub semantic: f64,
+    /// TF-IDF cosine of the node phrases (0 when `lexical_weight` is 0).
+    #[serde(default)]
+    pub lexical: f64,
+    /// Normalised shortest-path kernel.
     pub structural: f64,
     pub alpha: f64,
-    /// `alpha · semantic`.
+    /// Share of the `alpha` side given to lexical evidence.
+    #[serde(default)]
+    pub lexical_weight: f64,
+    /// `alpha · (1 − λ) · semantic`.
     pub semantic_part: f64,
+    /// `alpha · λ · lexical`.
+    #[serde(default)]
+    pub lexical_part: f64,
     /// `(1 − alpha) · structural`.
     pub structural_part: f64,
-    /// `semantic_part + structural_part`.
+    /// `semantic_part + lexical_part + structural_part`.
     #[serde(rename = "final")]
     pub final_score: f64,
 }
@@ -60,31 +75,46 @@ impl ScoreBreakdown {
     ///
     /// Fails if either score or `alpha` is not finite, or `alpha` is outside `[0, 1]`.
     pub fn new(semantic: f64, structural: f64, alpha: f64) -> Result<Self, ExplainError> {
-        if !semantic.is_finite() {
-            return Err(ExplainError::NonFinite {
-                name: "semantic",
-                value: semantic,
-            });
-        }
-        if !structural.is_finite() {
-            return Err(ExplainError::NonFinite {
-                name: "structural",
-                value: structural,
-            });
+        Self::fused(semantic, 0.0, structural, alpha, 0.0)
+    }
+
+    /// Breaks down the three-term fusion with lexical weight `lexical_weight` (λ).
+    pub fn fused(
+        semantic: f64,
+        lexical: f64,
+        structural: f64,
+        alpha: f64,
+        lexical_weight: f64,
+    ) -> Result<Self, ExplainError> {
+        for (name, value) in [
+            ("semantic", semantic),
+            ("lexical", lexical),
+            ("structural", structural),
+        ] {
+            if !value.is_finite() {
+                return Err(ExplainError::NonFinite { name, value });
+            }
         }
         if !(0.0..=1.0).contains(&alpha) {
             // Also rejects NaN.
             return Err(ExplainError::InvalidAlpha(alpha));
         }
-        let semantic_part = alpha * semantic;
+        if !(0.0..=1.0).contains(&lexical_weight) {
+            return Err(ExplainError::InvalidLexicalWeight(lexical_weight));
+        }
+        let semantic_part = alpha * (1.0 - lexical_weight) * semantic;
+        let lexical_part = alpha * lexical_weight * lexical;
         let structural_part = (1.0 - alpha) * structural;
         Ok(Self {
             semantic,
+            lexical,
             structural,
             alpha,
+            lexical_weight,
             semantic_part,
+            lexical_part,
             structural_part,
-            final_score: semantic_part + structural_part,
+            final_score: semantic_part + lexical_part + structural_part,
         })
     }
 }
@@ -477,14 +507,27 @@ fn summarise(e: &Explanation, query: &SceneGraph, max: usize) -> String {
     }
 
     let s = &e.score;
-    parts.push(format!(
-        "Score {:.3} = {:.2} × semantic {:.3} + {:.2} × structural {:.3}.",
-        s.final_score,
-        s.alpha,
-        s.semantic,
-        1.0 - s.alpha,
-        s.structural
-    ));
+    if s.lexical_weight > 0.0 {
+        parts.push(format!(
+            "Score {:.3} = {:.2} × semantic {:.3} + {:.2} × lexical {:.3} + {:.2} × structural {:.3}.",
+            s.final_score,
+            s.alpha * (1.0 - s.lexical_weight),
+            s.semantic,
+            s.alpha * s.lexical_weight,
+            s.lexical,
+            1.0 - s.alpha,
+            s.structural
+        ));
+    } else {
+        parts.push(format!(
+            "Score {:.3} = {:.2} × semantic {:.3} + {:.2} × structural {:.3}.",
+            s.final_score,
+            s.alpha,
+            s.semantic,
+            1.0 - s.alpha,
+            s.structural
+        ));
+    }
     parts.join(" ")
 }
 

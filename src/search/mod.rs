@@ -1,12 +1,24 @@
-//! Retrieval-side utilities over scene graphs.
+//! Retrieval over scene graphs.
 //!
-//! - [`explain`]: why a place matched a query (node correspondences, agreeing relations,
-//!   shared shortest-path features and the fused score breakdown).
+//! - [`engine`]: the ranking engine (exact and fast modes) over embeddings, node-phrase terms
+//!   and shortest-path feature maps;
+//! - [`alpha`]: how α is chosen per query;
+//! - [`explain`]: why a place matched (node correspondences, agreeing relations, shared
+//!   shortest-path features and the fused score breakdown);
+//! - [`geo`]: the optional geographic prior.
 
 pub mod alpha;
+pub mod config;
+pub mod dense;
+pub mod engine;
 pub mod explain;
+pub mod geo;
+pub mod lexical;
 
+pub use config::{SearchConfig, SearchMode};
+pub use engine::{Engine, EngineError, EngineQuery, Hit, IndexedPlace, PlaceMeta, SearchFilter};
 pub use explain::{
     Correspondence, EdgeMatch, EdgeRef, ExplainError, ExplainOptions, Explanation, NodeRef,
     ScoreBreakdown, explain, lexical_similarity,
 };
+pub use geo::{GeoEvidence, GeoMode, GeoPrior};

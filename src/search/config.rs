@@ -1,0 +1,89 @@
+//! The `[search]` configuration section: fusion weights, fast-mode breadth, HNSW, α.
+
+use serde::{Deserialize, Serialize};
+
+use super::alpha::AlphaConfig;
+use super::dense::HnswConfig;
+
+/// Exact scores every place; fast takes candidates from HNSW and the lexical inverted index
+/// and rescores them exactly.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum SearchMode {
+    Exact,
+    #[default]
+    Fast,
+}
+
+impl std::str::FromStr for SearchMode {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "exact" => Ok(Self::Exact),
+            "fast" => Ok(Self::Fast),
+            other => Err(format!("unknown search mode {other:?}: expected exact or fast")),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SearchConfig {
+    /// Default mode when a request names none.
+    pub mode: SearchMode,
+    /// λ: share of the α side given to lexical evidence (TF-IDF of node phrases);
+    /// `score = α·[(1−λ)·semantic + λ·lexical] + (1−α)·structural`. 0 is the paper's fusion.
+    pub lexical_weight: f64,
+    /// Fast mode: nearest neighbours taken from HNSW.
+    pub candidates: usize,
+    /// Fast mode: candidates taken from the lexical inverted index.
+    pub lexical_candidates: usize,
+    /// Fast mode: lexical terms in more than this share of places are not used to find
+    /// candidates (they still count in the exact rescoring).
+    pub lexical_max_df: f64,
+    /// A filtered search (traversal, geographic radius) over at most this many places is
+    /// scored exactly.
+    pub exact_below: usize,
+    /// Largest `k` a request may ask for.
+    pub max_k: usize,
+    pub hnsw: HnswConfig,
+    /// How α is chosen.
+    pub alpha: AlphaConfig,
+}
+
+impl Default for SearchConfig {
+    fn default() -> Self {
+        Self {
+            mode: SearchMode::Fast,
+            lexical_weight: 0.7,
+            candidates: 100,
+            lexical_candidates: 100,
+            lexical_max_df: 0.1,
+            exact_below: 4096,
+            max_k: 100,
+            hnsw: HnswConfig::default(),
+            alpha: AlphaConfig::default(),
+        }
+    }
+}
+
+impl SearchConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if !(0.0..=1.0).contains(&self.lexical_weight) {
+            return Err(format!(
+                "search.lexical_weight must be within [0, 1], got {}",
+                self.lexical_weight
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.lexical_max_df) {
+            return Err(format!(
+                "search.lexical_max_df must be within [0, 1], got {}",
+                self.lexical_max_df
+            ));
+        }
+        if self.max_k == 0 {
+            return Err("search.max_k must be positive".into());
+        }
+        self.hnsw.validate()
+    }
+}

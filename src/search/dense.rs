@@ -1,0 +1,177 @@
+//! The learned embeddings of all places: a contiguous matrix for exact scoring and an HNSW
+//! graph (`hnsw_rs`) for fast candidates.
+
+use hnsw_rs::prelude::{Distance, Hnsw};
+use serde::{Deserialize, Serialize};
+
+/// HNSW parameters (`[search.hnsw]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HnswConfig {
+    /// Neighbours per node and layer (hnsw_rs exits the process above 256: validated).
+    pub max_connections: usize,
+    pub ef_construction: usize,
+    /// Breadth of the search; at least the number of candidates asked for.
+    pub ef_search: usize,
+    pub max_layers: usize,
+}
+
+impl Default for HnswConfig {
+    fn default() -> Self {
+        Self {
+            max_connections: 24,
+            ef_construction: 200,
+            ef_search: 128,
+            max_layers: 16,
+        }
+    }
+}
+
+impl HnswConfig {
+    pub fn validate(&self) -> Result<(), String> {
+        if !(2..=256).contains(&self.max_connections) {
+            return Err(format!(
+                "search.hnsw.max_connections must be within 2..=256, got {}",
+                self.max_connections
+            ));
+        }
+        if self.ef_construction == 0 || self.ef_search == 0 {
+            return Err("search.hnsw.ef_construction and ef_search must be positive".into());
+        }
+        if !(1..=16).contains(&self.max_layers) {
+            return Err(format!(
+                "search.hnsw.max_layers must be within 1..=16, got {}",
+                self.max_layers
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// `1 − a·b` for unit vectors, clamped at 0: hnsw_rs's `DistDot` asserts `a·b ≤ 1`, which
+/// rounding breaks for near-identical vectors.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct UnitDot;
+
+impl Distance<f32> for UnitDot {
+    fn eval(&self, a: &[f32], b: &[f32]) -> f32 {
+        (1.0 - dot(a, b)).max(0.0)
+    }
+}
+
+pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+    // Eight independent accumulators let the compiler vectorise without fast-math.
+    let mut acc = [0.0f32; 8];
+    let chunks = a.len() / 8;
+    for c in 0..chunks {
+        let (x, y) = (&a[c * 8..c * 8 + 8], &b[c * 8..c * 8 + 8]);
+        for i in 0..8 {
+            acc[i] += x[i] * y[i];
+        }
+    }
+    let mut sum: f32 = acc.iter().sum();
+    for i in chunks * 8..a.len().min(b.len()) {
+        sum += a[i] * b[i];
+    }
+    sum
+}
+
+/// Embeddings by slot plus the HNSW graph over them.
+pub struct DenseIndex {
+    dim: usize,
+    config: HnswConfig,
+    matrix: Vec<f32>,
+    hnsw: Hnsw<'static, f32, UnitDot>,
+    slots: usize,
+}
+
+impl std::fmt::Debug for DenseIndex {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DenseIndex")
+            .field("dim", &self.dim)
+            .field("slots", &self.slots)
+            .finish_non_exhaustive()
+    }
+}
+
+impl DenseIndex {
+    pub fn new(dim: usize, config: HnswConfig, capacity: usize) -> Self {
+        let hnsw = new_hnsw(&config, capacity);
+        Self {
+            dim,
+            config,
+            matrix: Vec::with_capacity(capacity * dim),
+            hnsw,
+            slots: 0,
+        }
+    }
+
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Appends the embedding of the next slot (the caller checks the dimension).
+    pub fn push(&mut self, embedding: &[f32]) -> usize {
+        let slot = self.slots;
+        self.matrix.extend_from_slice(embedding);
+        self.hnsw.insert_slice((embedding, slot));
+        self.slots += 1;
+        slot
+    }
+
+    /// Appends many embeddings, inserting them into the HNSW graph in parallel.
+    pub fn extend(&mut self, embeddings: &[Vec<f32>]) {
+        let first = self.slots;
+        for e in embeddings {
+            self.matrix.extend_from_slice(e);
+        }
+        let items: Vec<(&[f32], usize)> = embeddings
+            .iter()
+            .enumerate()
+            .map(|(i, e)| (e.as_slice(), first + i))
+            .collect();
+        self.hnsw.parallel_insert_slice(&items);
+        self.slots += embeddings.len();
+    }
+
+    pub fn embedding(&self, slot: usize) -> &[f32] {
+        &self.matrix[slot * self.dim..(slot + 1) * self.dim]
+    }
+
+    pub fn cosine(&self, query: &[f32], slot: usize) -> f64 {
+        f64::from(dot(query, self.embedding(slot)))
+    }
+
+    /// Up to `limit` nearest slots by cosine (approximate).
+    pub fn candidates(&self, query: &[f32], limit: usize) -> Vec<usize> {
+        if self.slots == 0 || limit == 0 {
+            return Vec::new();
+        }
+        let ef = self.config.ef_search.max(limit);
+        self.hnsw
+            .search(query, limit, ef)
+            .into_iter()
+            .map(|n| n.d_id)
+            .filter(|&slot| slot < self.slots)
+            .collect()
+    }
+
+    /// Heap bytes per slot: our matrix row plus hnsw_rs's own copy and neighbour lists.
+    pub fn bytes_per_slot(&self) -> usize {
+        let vector = self.dim * 4;
+        let links = self.config.max_connections * 2 * 16;
+        2 * vector + links
+    }
+}
+
+fn new_hnsw(config: &HnswConfig, capacity: usize) -> Hnsw<'static, f32, UnitDot> {
+    let mut hnsw = Hnsw::new(
+        config.max_connections,
+        capacity.max(1024),
+        config.max_layers,
+        config.ef_construction,
+        UnitDot,
+    );
+    hnsw.set_searching_mode(false);
+    hnsw
+}

@@ -1,0 +1,370 @@
+//! Online TF-IDF over the node phrases of place graphs: lexical evidence for the fusion.
+//!
+//! The semantics are scikit-learn's `TfidfVectorizer` fitted on the places currently in the
+//! index (smooth idf, raw tf, L2-normalised rows; see [`crate::graph::tfidf`]), so a batch
+//! evaluation and the long-running service score the same database identically. Places come
+//! and go, which moves every idf: weights and postings are recomputed lazily by
+//! [`LexicalIndex::refresh`] when the set of documents changed (O(total terms), tens of
+//! milliseconds at 100k places), never per insert.
+
+use std::collections::HashMap;
+
+use crate::graph::SceneGraph;
+use crate::graph::tfidf::{TfidfOptions, analyze};
+
+/// The text a place contributes to lexical matching: its node phrases (attributes + label),
+/// which carry signage text and, after normalisation, no transient object.
+pub fn graph_text(g: &SceneGraph) -> String {
+    g.nodes
+        .iter()
+        .map(|n| n.phrase())
+        .collect::<Vec<_>>()
+        .join(" . ")
+}
+
+/// A query or document as term counts, before weighting.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TermCounts(Vec<(String, u32)>);
+
+impl TermCounts {
+    pub fn from_text(text: &str, options: &TfidfOptions) -> Self {
+        let mut counts: HashMap<String, u32> = HashMap::new();
+        for term in analyze(text, options) {
+            *counts.entry(term).or_default() += 1;
+        }
+        let mut v: Vec<(String, u32)> = counts.into_iter().collect();
+        v.sort_unstable();
+        Self(v)
+    }
+
+    pub fn from_graph(g: &SceneGraph, options: &TfidfOptions) -> Self {
+        Self::from_text(&graph_text(g), options)
+    }
+
+    pub fn terms(&self) -> impl Iterator<Item = (&str, u32)> {
+        self.0.iter().map(|(t, c)| (t.as_str(), *c))
+    }
+}
+
+/// A weighted, L2-normalised query vector over the index's term ids.
+#[derive(Debug, Clone, Default)]
+pub struct LexicalQuery {
+    /// `(term id, weight)`, sorted by term id.
+    entries: Vec<(u32, f64)>,
+}
+
+impl LexicalQuery {
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+}
+
+#[derive(Debug, Clone, Default)]
+struct Doc {
+    /// `(term id, count)`, sorted by term id; empty for a removed document.
+    counts: Vec<(u32, u32)>,
+    live: bool,
+}
+
+/// Inverted TF-IDF index keyed by document slot (the engine's dense place numbering).
+#[derive(Debug, Clone, Default)]
+pub struct LexicalIndex {
+    options: TfidfOptions,
+    terms: HashMap<String, u32>,
+    df: Vec<u32>,
+    docs: Vec<Doc>,
+    live_docs: usize,
+    /// Per slot: `(term id, weight)` sorted by term id, valid when `!dirty`.
+    weights: Vec<Vec<(u32, f64)>>,
+    idf: Vec<f64>,
+    /// Per term: `(slot, weight)` in slot order, valid when `!dirty`.
+    postings: Vec<Vec<(u32, f64)>>,
+    dirty: bool,
+}
+
+impl LexicalIndex {
+    pub fn new(options: TfidfOptions) -> Self {
+        Self {
+            options,
+            ..Self::default()
+        }
+    }
+
+    pub fn options(&self) -> &TfidfOptions {
+        &self.options
+    }
+
+    /// Adds the document of `slot` (slots are appended in order by the engine).
+    pub fn insert(&mut self, slot: usize, counts: &TermCounts) {
+        self.remove(slot);
+        if self.docs.len() <= slot {
+            self.docs.resize_with(slot + 1, Doc::default);
+        }
+        let mut ids: Vec<(u32, u32)> = counts
+            .terms()
+            .map(|(term, count)| {
+                let next = self.terms.len() as u32;
+                let id = *self.terms.entry(term.to_owned()).or_insert(next);
+                if id as usize == self.df.len() {
+                    self.df.push(0);
+                }
+                self.df[id as usize] += 1;
+                (id, count)
+            })
+            .collect();
+        ids.sort_unstable();
+        self.live_docs += 1;
+        self.docs[slot] = Doc {
+            counts: ids,
+            live: true,
+        };
+        self.dirty = true;
+    }
+
+    /// Removes the document of `slot`; its terms stop counting towards the idf.
+    pub fn remove(&mut self, slot: usize) {
+        let Some(doc) = self.docs.get_mut(slot) else {
+            return;
+        };
+        if !doc.live {
+            return;
+        }
+        for &(id, _) in &doc.counts {
+            self.df[id as usize] -= 1;
+        }
+        *doc = Doc::default();
+        self.live_docs -= 1;
+        self.dirty = true;
+    }
+
+    pub fn is_dirty(&self) -> bool {
+        self.dirty
+    }
+
+    /// Recomputes idf, document weights and postings if documents changed since last time.
+    pub fn refresh(&mut self) {
+        if !self.dirty {
+            return;
+        }
+        let n = self.live_docs as f64;
+        self.idf = self
+            .df
+            .iter()
+            .map(|&df| ((1.0 + n) / (1.0 + f64::from(df))).ln() + 1.0)
+            .collect();
+        self.postings = vec![Vec::new(); self.df.len()];
+        self.weights = Vec::with_capacity(self.docs.len());
+        for (slot, doc) in self.docs.iter().enumerate() {
+            let row = weigh(&doc.counts, &self.idf, self.options.sublinear_tf);
+            for &(id, w) in &row {
+                self.postings[id as usize].push((slot as u32, w));
+            }
+            self.weights.push(row);
+        }
+        self.dirty = false;
+    }
+
+    /// The query's weighted vector under the current idf; unknown terms are ignored, as
+    /// scikit-learn's `transform` does. Call [`refresh`](Self::refresh) first.
+    pub fn query(&self, counts: &TermCounts) -> LexicalQuery {
+        let mut ids: Vec<(u32, u32)> = counts
+            .terms()
+            .filter_map(|(term, count)| {
+                let id = *self.terms.get(term)?;
+                (self.df[id as usize] > 0).then_some((id, count))
+            })
+            .collect();
+        ids.sort_unstable();
+        LexicalQuery {
+            entries: weigh(&ids, &self.idf, self.options.sublinear_tf),
+        }
+    }
+
+    /// Cosine of the query and the document in `slot` (0 for a removed slot).
+    pub fn score(&self, query: &LexicalQuery, slot: usize) -> f64 {
+        let Some(doc) = self.weights.get(slot) else {
+            return 0.0;
+        };
+        sparse_dot(&query.entries, doc)
+    }
+
+    /// Exact scores of every slot, accumulated over the postings of the query's terms.
+    pub fn score_all(&self, query: &LexicalQuery, out: &mut Vec<f64>) {
+        out.clear();
+        out.resize(self.docs.len(), 0.0);
+        for &(id, qw) in &query.entries {
+            for &(slot, w) in &self.postings[id as usize] {
+                out[slot as usize] += qw * w;
+            }
+        }
+    }
+
+    /// Up to `limit` slots with the highest partial score over the query's selective terms
+    /// (document frequency at most `max_df_ratio` of the live documents): candidates for
+    /// fast search, to be rescored exactly. Common terms ("tree", "road") are skipped because
+    /// their postings cover most of the index and rarely decide the top of a ranking.
+    pub fn candidates(
+        &self,
+        query: &LexicalQuery,
+        limit: usize,
+        max_df_ratio: f64,
+        accumulator: &mut HashMap<u32, f64>,
+    ) -> Vec<u32> {
+        accumulator.clear();
+        let max_df = (max_df_ratio * self.live_docs as f64).max(1.0);
+        for &(id, qw) in &query.entries {
+            let postings = &self.postings[id as usize];
+            if postings.len() as f64 > max_df {
+                continue;
+            }
+            for &(slot, w) in postings {
+                *accumulator.entry(slot).or_default() += qw * w;
+            }
+        }
+        let mut scored: Vec<(u32, f64)> = accumulator.iter().map(|(&s, &w)| (s, w)).collect();
+        let cmp = |a: &(u32, f64), b: &(u32, f64)| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0));
+        if scored.len() > limit {
+            scored.select_nth_unstable_by(limit, cmp);
+            scored.truncate(limit);
+        }
+        scored.into_iter().map(|(s, _)| s).collect()
+    }
+
+    /// A copy holding only the documents of `keep`, renumbered `0..keep.len()` in that order
+    /// (the engine's compaction after deletes). The term dictionary is kept.
+    pub fn compacted(&self, keep: &[usize]) -> Self {
+        let mut out = Self {
+            options: self.options,
+            terms: self.terms.clone(),
+            df: vec![0; self.df.len()],
+            ..Self::default()
+        };
+        for (new_slot, &old) in keep.iter().enumerate() {
+            let Some(doc) = self.docs.get(old).filter(|d| d.live) else {
+                out.docs.push(Doc::default());
+                continue;
+            };
+            for &(id, _) in &doc.counts {
+                out.df[id as usize] += 1;
+            }
+            out.docs.push(doc.clone());
+            out.live_docs += 1;
+            debug_assert_eq!(out.docs.len(), new_slot + 1);
+        }
+        out.dirty = true;
+        out.refresh();
+        out
+    }
+
+    /// Approximate heap bytes held per live document (for capacity planning).
+    pub fn bytes(&self) -> usize {
+        let docs: usize = self.docs.iter().map(|d| d.counts.len() * 8).sum();
+        let weights: usize = self.weights.iter().map(|w| w.len() * 16).sum();
+        let postings: usize = self.postings.iter().map(|p| p.len() * 16).sum();
+        let terms: usize = self.terms.keys().map(|k| k.len() + 32).sum();
+        docs + weights + postings + terms + self.df.len() * 12
+    }
+}
+
+fn weigh(counts: &[(u32, u32)], idf: &[f64], sublinear: bool) -> Vec<(u32, f64)> {
+    let mut row: Vec<(u32, f64)> = counts
+        .iter()
+        .map(|&(id, count)| {
+            let tf = if sublinear {
+                1.0 + f64::from(count).ln()
+            } else {
+                f64::from(count)
+            };
+            (id, tf * idf[id as usize])
+        })
+        .collect();
+    let norm = row.iter().map(|&(_, w)| w * w).sum::<f64>().sqrt();
+    if norm > 0.0 {
+        for (_, w) in &mut row {
+            *w /= norm;
+        }
+    }
+    row
+}
+
+fn sparse_dot(a: &[(u32, f64)], b: &[(u32, f64)]) -> f64 {
+    let (mut i, mut j, mut dot) = (0, 0, 0.0);
+    while i < a.len() && j < b.len() {
+        match a[i].0.cmp(&b[j].0) {
+            std::cmp::Ordering::Less => i += 1,
+            std::cmp::Ordering::Greater => j += 1,
+            std::cmp::Ordering::Equal => {
+                dot += a[i].1 * b[j].1;
+                i += 1;
+                j += 1;
+            }
+        }
+    }
+    dot
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::graph::tfidf::{TfidfModel, cosine};
+
+    fn index(docs: &[&str]) -> LexicalIndex {
+        let mut ix = LexicalIndex::new(TfidfOptions::default());
+        for (slot, d) in docs.iter().enumerate() {
+            ix.insert(slot, &TermCounts::from_text(d, &TfidfOptions::default()));
+        }
+        ix.refresh();
+        ix
+    }
+
+    #[test]
+    fn matches_batch_tfidf() {
+        let docs = [
+            "red brick church . gas station",
+            "white house . tree . tree",
+            "gas station . red sign \"shell\"",
+        ];
+        let ix = index(&docs);
+        let (model, rows) = TfidfModel::fit_transform(&docs, TfidfOptions::default());
+        for q in ["red church", "tree house station", "unknown words only"] {
+            let qv = model.transform(q);
+            let lq = ix.query(&TermCounts::from_text(q, &TfidfOptions::default()));
+            let mut all = Vec::new();
+            ix.score_all(&lq, &mut all);
+            for (slot, row) in rows.iter().enumerate() {
+                let expected = cosine(&qv, row);
+                assert!((ix.score(&lq, slot) - expected).abs() < 1e-12, "{q} {slot}");
+                assert!((all[slot] - expected).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn removal_moves_idf_like_refitting() {
+        let mut ix = index(&["red church", "red house", "blue house"]);
+        ix.remove(1);
+        ix.refresh();
+        let (model, rows) =
+            TfidfModel::fit_transform(&["red church", "blue house"], TfidfOptions::default());
+        let q = "red house";
+        let lq = ix.query(&TermCounts::from_text(q, &TfidfOptions::default()));
+        assert_eq!(ix.score(&lq, 1), 0.0);
+        assert!((ix.score(&lq, 0) - cosine(&model.transform(q), &rows[0])).abs() < 1e-12);
+        assert!((ix.score(&lq, 2) - cosine(&model.transform(q), &rows[1])).abs() < 1e-12);
+    }
+
+    #[test]
+    fn candidates_skip_common_terms_and_rank_rare_ones() {
+        let ix = index(&["tree road", "tree road \"acme\"", "tree road bench", "tree"]);
+        let lq = ix.query(&TermCounts::from_text(
+            "tree road acme",
+            &TfidfOptions::default(),
+        ));
+        let mut acc = HashMap::new();
+        // "tree" is in every document and "road" in 3 of 4: only "acme" is selective.
+        assert_eq!(ix.candidates(&lq, 10, 0.5, &mut acc), vec![1]);
+        let all = ix.candidates(&lq, 2, 1.0, &mut acc);
+        assert_eq!(all.len(), 2);
+        assert_eq!(all[0], 1);
+    }
+}
