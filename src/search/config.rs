@@ -5,8 +5,8 @@ use serde::{Deserialize, Serialize};
 use super::alpha::AlphaConfig;
 use super::dense::HnswConfig;
 
-/// Exact scores every place; fast takes candidates from HNSW and the lexical inverted index
-/// and rescores them exactly.
+/// Exact scores every place; fast takes candidates from HNSW, scores them exactly, then scores
+/// only the other places whose upper bound can still reach the top k.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum SearchMode {
@@ -34,15 +34,11 @@ pub struct SearchConfig {
     /// λ: share of the α side given to lexical evidence (TF-IDF of node phrases);
     /// `score = α·[(1−λ)·semantic + λ·lexical] + (1−α)·structural`. 0 is the paper's fusion.
     pub lexical_weight: f64,
-    /// Fast mode: nearest neighbours taken from HNSW.
+    /// Fast mode: nearest neighbours taken from HNSW and scored exactly before the bound
+    /// check admits the remaining places that could still rank.
     pub candidates: usize,
-    /// Fast mode: candidates taken from the lexical inverted index.
-    pub lexical_candidates: usize,
-    /// Fast mode: lexical terms in more than this share of places are not used to find
-    /// candidates (they still count in the exact rescoring).
-    pub lexical_max_df: f64,
-    /// A filtered search (traversal, geographic radius) over at most this many places is
-    /// scored exactly.
+    /// Indexes, or filtered subsets (traversal, geographic radius), of at most this many
+    /// places are scored exactly even in fast mode.
     pub exact_below: usize,
     /// Largest `k` a request may ask for.
     pub max_k: usize,
@@ -57,8 +53,6 @@ impl Default for SearchConfig {
             mode: SearchMode::Fast,
             lexical_weight: 0.7,
             candidates: 100,
-            lexical_candidates: 100,
-            lexical_max_df: 0.1,
             exact_below: 4096,
             max_k: 100,
             hnsw: HnswConfig::default(),
@@ -73,12 +67,6 @@ impl SearchConfig {
             return Err(format!(
                 "search.lexical_weight must be within [0, 1], got {}",
                 self.lexical_weight
-            ));
-        }
-        if !(0.0..=1.0).contains(&self.lexical_max_df) {
-            return Err(format!(
-                "search.lexical_max_df must be within [0, 1], got {}",
-                self.lexical_max_df
             ));
         }
         if self.max_k == 0 {

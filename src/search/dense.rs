@@ -142,8 +142,8 @@ impl DenseIndex {
         f64::from(dot(query, self.embedding(slot)))
     }
 
-    /// Up to `limit` nearest slots by cosine (approximate).
-    pub fn candidates(&self, query: &[f32], limit: usize) -> Vec<usize> {
+    /// Up to `limit` nearest slots with their cosine (approximate).
+    pub fn candidates(&self, query: &[f32], limit: usize) -> Vec<(usize, f64)> {
         if self.slots == 0 || limit == 0 {
             return Vec::new();
         }
@@ -151,8 +151,8 @@ impl DenseIndex {
         self.hnsw
             .search(query, limit, ef)
             .into_iter()
-            .map(|n| n.d_id)
-            .filter(|&slot| slot < self.slots)
+            .filter(|n| n.d_id < self.slots)
+            .map(|n| (n.d_id, self.cosine(query, n.d_id)))
             .collect()
     }
 

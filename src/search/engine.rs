@@ -10,7 +10,7 @@
 //! Places are numbered by *slot* in insertion order. Replacing or removing a place leaves a
 //! tombstone (HNSW cannot delete); [`Engine::compact`] rebuilds without them.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::HashMap;
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -384,48 +384,97 @@ impl Engine {
             });
         }
         let lq = self.lexical.query(&query.terms);
-        let filtered = filter.traversal.is_some() || filter.geo.as_ref().is_some_and(|g| g.restricts());
-        let slots: Vec<usize> = match mode {
-            SearchMode::Exact => (0..self.metas.len()).collect(),
+        let restricted =
+            filter.traversal.is_some() || filter.geo.as_ref().is_some_and(|g| g.restricts());
+        let exhaustive = match mode {
+            SearchMode::Exact => true,
+            // A narrow filter leaves few places: scoring them all is cheaper than a search.
             SearchMode::Fast => {
-                let admitted = filtered.then(|| self.count_admitted(filter));
-                match admitted {
-                    Some(n) if n <= self.config.exact_below => (0..self.metas.len()).collect(),
-                    _ => self.fast_candidates(query, &lq, k, filtered),
-                }
+                self.metas.len() <= self.config.exact_below
+                    || (restricted && self.count_admitted(filter) <= self.config.exact_below)
             }
         };
-        let exhaustive = slots.len() == self.metas.len();
-        let mut hits = Vec::with_capacity(slots.len());
-        for slot in slots {
-            let Some(distance) = self.admits(slot, filter) else {
-                continue;
+        let mut top = TopK::new(k);
+        let mut scored = 0;
+        let mut consider = |slot: usize, top: &mut TopK| -> Result<(), EngineError> {
+            if let Some(hit) = self.hit(query, &lq, slot, filter)? {
+                scored += 1;
+                top.push(slot, hit);
+            }
+            Ok(())
+        };
+        if exhaustive {
+            for slot in 0..self.metas.len() {
+                consider(slot, &mut top)?;
+            }
+        } else {
+            // Candidates from HNSW, scored exactly; then every other place whose score could
+            // still reach the current k-th best (bounded by the weakest candidate's cosine,
+            // its exact lexical score, SP ≤ 1 and the largest geographic bonus) is scored too.
+            let limit = self.config.candidates.max(k) * if restricted { 4 } else { 1 };
+            let candidates = self.dense.candidates(&query.embedding, limit);
+            let cos_floor = if candidates.len() < limit {
+                -1.0
+            } else {
+                candidates.iter().map(|&(_, c)| c).fold(f64::INFINITY, f64::min)
             };
-            let breakdown = self.breakdown(query, &lq, slot)?;
-            let geo = match (&filter.geo, distance) {
-                (Some(g), Some(d)) => g.evidence(d),
-                _ => None,
-            };
-            let score = breakdown.final_score + geo.as_ref().map_or(0.0, |g| g.part);
-            hits.push((slot, Hit {
-                meta: self.metas[slot].clone(),
-                score,
-                breakdown,
-                geo,
-            }));
+            let mut is_candidate = vec![false; self.metas.len()];
+            for &(slot, _) in &candidates {
+                is_candidate[slot] = true;
+                consider(slot, &mut top)?;
+            }
+            let lambda = self.config.lexical_weight;
+            let mut lexical = Vec::new();
+            if lambda > 0.0 {
+                self.lexical.score_all(&lq, &mut lexical);
+            }
+            let geo_max = filter
+                .geo
+                .as_ref()
+                .filter(|g| !g.restricts())
+                .map_or(0.0, |g| g.weight);
+            let alpha = query.alpha;
+            let base = alpha * (1.0 - lambda) * cos_floor.max(-1.0) + (1.0 - alpha) + geo_max;
+            for slot in 0..self.metas.len() {
+                if is_candidate[slot] || !self.live[slot] {
+                    continue;
+                }
+                let lex = lexical.get(slot).copied().unwrap_or(0.0);
+                let bound = base + alpha * lambda * lex;
+                if top.admits(bound) {
+                    consider(slot, &mut top)?;
+                }
+            }
         }
-        let scored = hits.len();
-        let cmp = |a: &(usize, Hit), b: &(usize, Hit)| b.1.score.total_cmp(&a.1.score).then(a.0.cmp(&b.0));
-        if hits.len() > k {
-            hits.select_nth_unstable_by(k, cmp);
-            hits.truncate(k);
-        }
-        hits.sort_unstable_by(cmp);
         let stats = SearchStats {
             mode: if exhaustive { "exact" } else { "fast" },
             scored,
         };
-        Ok((hits.into_iter().map(|(_, h)| h).collect(), stats))
+        Ok((top.into_sorted(), stats))
+    }
+
+    fn hit(
+        &self,
+        query: &EngineQuery,
+        lq: &LexicalQuery,
+        slot: usize,
+        filter: &SearchFilter,
+    ) -> Result<Option<Hit>, EngineError> {
+        let Some(distance) = self.admits(slot, filter) else {
+            return Ok(None);
+        };
+        let breakdown = self.breakdown(query, lq, slot)?;
+        let geo = match (&filter.geo, distance) {
+            (Some(g), Some(d)) => g.evidence(d),
+            _ => None,
+        };
+        let score = breakdown.final_score + geo.as_ref().map_or(0.0, |g| g.part);
+        Ok(Some(Hit {
+            meta: self.metas[slot].clone(),
+            score,
+            breakdown,
+            geo,
+        }))
     }
 
     fn count_admitted(&self, filter: &SearchFilter) -> usize {
@@ -433,37 +482,72 @@ impl Engine {
             .filter(|&s| self.admits(s, filter).is_some())
             .count()
     }
+}
 
-    fn fast_candidates(
-        &self,
-        query: &EngineQuery,
-        lq: &LexicalQuery,
-        k: usize,
-        filtered: bool,
-    ) -> Vec<usize> {
-        // A filter discards some candidates after the fact: widen the net.
-        let widen = if filtered { 4 } else { 1 };
-        let dense_limit = self.config.candidates.max(k) * widen;
-        let mut seen: HashSet<usize> = HashSet::with_capacity(dense_limit * 2);
-        let mut out = Vec::with_capacity(dense_limit * 2);
-        for slot in self.dense.candidates(&query.embedding, dense_limit) {
-            if seen.insert(slot) {
-                out.push(slot);
-            }
+/// The best `k` hits seen so far, as a min-heap on (score, then later slot first).
+struct TopK {
+    k: usize,
+    heap: std::collections::BinaryHeap<Ranked>,
+}
+
+struct Ranked {
+    slot: usize,
+    hit: Hit,
+}
+
+impl Ranked {
+    /// Larger is better: higher score, then earlier slot.
+    fn better(&self, other: &Self) -> std::cmp::Ordering {
+        self.hit
+            .score
+            .total_cmp(&other.hit.score)
+            .then(other.slot.cmp(&self.slot))
+    }
+}
+
+impl PartialEq for Ranked {
+    fn eq(&self, other: &Self) -> bool {
+        self.better(other).is_eq()
+    }
+}
+impl Eq for Ranked {}
+impl PartialOrd for Ranked {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+impl Ord for Ranked {
+    /// Reversed so that `BinaryHeap` (a max-heap) keeps the worst kept hit on top.
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        other.better(self)
+    }
+}
+
+impl TopK {
+    fn new(k: usize) -> Self {
+        Self {
+            k,
+            heap: std::collections::BinaryHeap::with_capacity(k + 1),
         }
-        if self.config.lexical_weight > 0.0 && !lq.is_empty() {
-            let mut acc = HashMap::new();
-            let limit = self.config.lexical_candidates.max(k) * widen;
-            for slot in self
-                .lexical
-                .candidates(lq, limit, self.config.lexical_max_df, &mut acc)
-            {
-                if seen.insert(slot as usize) {
-                    out.push(slot as usize);
-                }
-            }
+    }
+
+    /// Whether a hit scoring `bound` could still enter (ties included: slot order decides).
+    fn admits(&self, bound: f64) -> bool {
+        self.heap.len() < self.k || self.heap.peek().is_some_and(|w| bound >= w.hit.score)
+    }
+
+    fn push(&mut self, slot: usize, hit: Hit) {
+        if self.k == 0 {
+            return;
         }
-        out.sort_unstable();
-        out
+        self.heap.push(Ranked { slot, hit });
+        if self.heap.len() > self.k {
+            self.heap.pop();
+        }
+    }
+
+    fn into_sorted(self) -> Vec<Hit> {
+        // `into_sorted_vec` is ascending in `Ord`, i.e. best first under the reversed order.
+        self.heap.into_sorted_vec().into_iter().map(|r| r.hit).collect()
     }
 }

@@ -199,37 +199,6 @@ impl LexicalIndex {
         }
     }
 
-    /// Up to `limit` slots with the highest partial score over the query's selective terms
-    /// (document frequency at most `max_df_ratio` of the live documents): candidates for
-    /// fast search, to be rescored exactly. Common terms ("tree", "road") are skipped because
-    /// their postings cover most of the index and rarely decide the top of a ranking.
-    pub fn candidates(
-        &self,
-        query: &LexicalQuery,
-        limit: usize,
-        max_df_ratio: f64,
-        accumulator: &mut HashMap<u32, f64>,
-    ) -> Vec<u32> {
-        accumulator.clear();
-        let max_df = (max_df_ratio * self.live_docs as f64).max(1.0);
-        for &(id, qw) in &query.entries {
-            let postings = &self.postings[id as usize];
-            if postings.len() as f64 > max_df {
-                continue;
-            }
-            for &(slot, w) in postings {
-                *accumulator.entry(slot).or_default() += qw * w;
-            }
-        }
-        let mut scored: Vec<(u32, f64)> = accumulator.iter().map(|(&s, &w)| (s, w)).collect();
-        let cmp = |a: &(u32, f64), b: &(u32, f64)| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0));
-        if scored.len() > limit {
-            scored.select_nth_unstable_by(limit, cmp);
-            scored.truncate(limit);
-        }
-        scored.into_iter().map(|(s, _)| s).collect()
-    }
-
     /// A copy holding only the documents of `keep`, renumbered `0..keep.len()` in that order
     /// (the engine's compaction after deletes). The term dictionary is kept.
     pub fn compacted(&self, keep: &[usize]) -> Self {
@@ -351,20 +320,5 @@ mod tests {
         assert_eq!(ix.score(&lq, 1), 0.0);
         assert!((ix.score(&lq, 0) - cosine(&model.transform(q), &rows[0])).abs() < 1e-12);
         assert!((ix.score(&lq, 2) - cosine(&model.transform(q), &rows[1])).abs() < 1e-12);
-    }
-
-    #[test]
-    fn candidates_skip_common_terms_and_rank_rare_ones() {
-        let ix = index(&["tree road", "tree road \"acme\"", "tree road bench", "tree"]);
-        let lq = ix.query(&TermCounts::from_text(
-            "tree road acme",
-            &TfidfOptions::default(),
-        ));
-        let mut acc = HashMap::new();
-        // "tree" is in every document and "road" in 3 of 4: only "acme" is selective.
-        assert_eq!(ix.candidates(&lq, 10, 0.5, &mut acc), vec![1]);
-        let all = ix.candidates(&lq, 2, 1.0, &mut acc);
-        assert_eq!(all.len(), 2);
-        assert_eq!(all[0], 1);
     }
 }

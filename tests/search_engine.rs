@@ -1,0 +1,323 @@
+//! The ranking engine against an independent brute-force computation of the fused score,
+//! fast vs exact agreement, updates, tombstones, filters and the geographic prior.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use t2g::graph::tfidf::{TfidfModel, TfidfOptions, cosine};
+use t2g::graph::{Edge, Node, SceneGraph};
+use t2g::kernel::sp_kernel;
+use t2g::search::engine::lexical_options;
+use t2g::search::lexical::graph_text;
+use t2g::search::{
+    Engine, EngineError, EngineQuery, GeoMode, GeoPrior, IndexedPlace, PlaceMeta, SearchConfig,
+    SearchFilter, SearchMode,
+};
+use t2g::traversal::Location;
+
+const DIM: usize = 16;
+const LABELS: [&str; 8] = [
+    "tree", "building", "road", "sign", "church", "bench", "fence", "lamp",
+];
+const ATTRS: [&str; 8] = [
+    "red", "tall", "white", "brick", "wooden", "\"acme\"", "old", "green",
+];
+
+fn unit(rng: &mut ChaCha8Rng) -> Vec<f32> {
+    let v: Vec<f32> = (0..DIM).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+    let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+    v.into_iter().map(|x| x / n).collect()
+}
+
+fn graph(rng: &mut ChaCha8Rng) -> SceneGraph {
+    let n = rng.random_range(2..7);
+    let nodes: Vec<Node> = (0..n)
+        .map(|i| Node {
+            id: i.to_string(),
+            label: LABELS[rng.random_range(0..LABELS.len())].into(),
+            attributes: (0..rng.random_range(0..3))
+                .map(|_| ATTRS[rng.random_range(0..ATTRS.len())].to_string())
+                .collect(),
+            frames: Vec::new(),
+        })
+        .collect();
+    let edges: Vec<Edge> = (1..n)
+        .map(|i| Edge {
+            source: (i - 1).to_string(),
+            target: i.to_string(),
+            relation: "left of".into(),
+            frames: Vec::new(),
+        })
+        .collect();
+    SceneGraph { nodes, edges }
+}
+
+struct World {
+    graphs: Vec<SceneGraph>,
+    embeddings: Vec<Vec<f32>>,
+    locations: Vec<Location>,
+}
+
+fn world(n: usize, seed: u64) -> World {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let graphs = (0..n).map(|_| graph(&mut rng)).collect();
+    let embeddings = (0..n).map(|_| unit(&mut rng)).collect();
+    let locations = (0..n)
+        .map(|i| Location {
+            lat: 45.0 + (i as f64) * 1e-4,
+            lon: 7.0,
+        })
+        .collect();
+    World {
+        graphs,
+        embeddings,
+        locations,
+    }
+}
+
+fn places(w: &World) -> Vec<IndexedPlace> {
+    (0..w.graphs.len())
+        .map(|i| {
+            IndexedPlace::new(
+                PlaceMeta {
+                    id: i as i64 + 1,
+                    key: format!("p{i}"),
+                    traversal: if i % 2 == 0 { "even" } else { "odd" }.into(),
+                    location: w.locations[i],
+                },
+                &w.graphs[i],
+                w.embeddings[i].clone(),
+                true,
+            )
+        })
+        .collect()
+}
+
+fn config(lexical_weight: f64) -> SearchConfig {
+    SearchConfig {
+        lexical_weight,
+        // Small test indexes would otherwise always be scored exhaustively.
+        exact_below: 0,
+        ..SearchConfig::default()
+    }
+}
+
+/// The fused scores of one query against every place, computed without the engine.
+fn brute_force(w: &World, q: &SceneGraph, qe: &[f32], alpha: f64, lambda: f64) -> Vec<f64> {
+    let docs: Vec<String> = w.graphs.iter().map(graph_text).collect();
+    let (model, rows) = TfidfModel::fit_transform(&docs, lexical_options());
+    let qv = model.transform(&graph_text(q));
+    (0..w.graphs.len())
+        .map(|i| {
+            let cos: f64 = qe
+                .iter()
+                .zip(&w.embeddings[i])
+                .map(|(a, b)| f64::from(*a) * f64::from(*b))
+                .sum();
+            let lex = cosine(&qv, &rows[i]);
+            let sp = sp_kernel(q, &w.graphs[i], true);
+            alpha * ((1.0 - lambda) * cos + lambda * lex) + (1.0 - alpha) * sp
+        })
+        .collect()
+}
+
+#[test]
+fn exact_search_ranks_by_the_fused_score() {
+    let w = world(300, 1);
+    let engine = Engine::build(config(0.7), DIM, true, places(&w)).expect("build");
+    let mut rng = ChaCha8Rng::seed_from_u64(99);
+    for _ in 0..10 {
+        let q = graph(&mut rng);
+        let qe = unit(&mut rng);
+        let query = EngineQuery::new(&q, qe.clone(), 0.8, true);
+        let (hits, stats) = engine
+            .search(&query, 10, SearchMode::Exact, &SearchFilter::default())
+            .expect("search");
+        assert_eq!(stats.scored, 300);
+        let expected = brute_force(&w, &q, &qe, 0.8, 0.7);
+        let mut order: Vec<usize> = (0..300).collect();
+        order.sort_by(|&a, &b| expected[b].total_cmp(&expected[a]).then(a.cmp(&b)));
+        assert_eq!(hits.len(), 10);
+        for (hit, &want) in hits.iter().zip(&order) {
+            assert!(
+                (hit.score - expected[want]).abs() < 1e-5,
+                "{} vs {}",
+                hit.score,
+                expected[want]
+            );
+            let b = &hit.breakdown;
+            let parts = b.semantic_part + b.lexical_part + b.structural_part;
+            assert_eq!(parts, b.final_score, "parts add up exactly");
+            assert_eq!(hit.score, b.final_score);
+        }
+        for pair in hits.windows(2) {
+            assert!(pair[0].score >= pair[1].score);
+        }
+    }
+}
+
+#[test]
+fn fast_search_agrees_with_exact_on_the_top_10() {
+    let w = world(3000, 2);
+    let engine = Engine::build(config(0.7), DIM, true, places(&w)).expect("build");
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let mut identical = 0;
+    let mut scored = Vec::new();
+    let queries = 100;
+    for i in 0..queries {
+        // Queries near an indexed place, as real ones are.
+        let target = i * 29 % 3000;
+        let mut qe = w.embeddings[target].clone();
+        for x in &mut qe {
+            *x += rng.random_range(-0.2f32..0.2);
+        }
+        let n = qe.iter().map(|x| x * x).sum::<f32>().sqrt();
+        qe.iter_mut().for_each(|x| *x /= n);
+        let query = EngineQuery::new(&w.graphs[target], qe, 0.9, true);
+        let f = SearchFilter::default();
+        let (exact, _) = engine.search(&query, 10, SearchMode::Exact, &f).expect("exact");
+        let (fast, stats) = engine.search(&query, 10, SearchMode::Fast, &f).expect("fast");
+        assert_eq!(stats.mode, "fast");
+        scored.push(stats.scored);
+        let ids = |h: &[t2g::search::Hit]| h.iter().map(|h| h.meta.id).collect::<Vec<_>>();
+        if ids(&exact) == ids(&fast) {
+            identical += 1;
+        }
+        // Whatever fast mode returns carries the exact score.
+        for h in &fast {
+            let s = engine
+                .score_place(&query, h.meta.id)
+                .expect("indexed")
+                .expect("score");
+            assert_eq!(s.final_score, h.breakdown.final_score);
+        }
+    }
+    assert!(identical >= 99, "only {identical}/{queries} identical top-10");
+    scored.sort_unstable();
+    let median = scored[scored.len() / 2];
+    assert!(median < 3000 / 2, "fast mode scored a median of {median} of 3000 places");
+}
+
+#[test]
+fn upsert_replaces_remove_hides_and_compact_keeps_rankings() {
+    let w = world(200, 3);
+    let mut engine = Engine::build(config(0.5), DIM, true, places(&w)).expect("build");
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let q = graph(&mut rng);
+    let query = EngineQuery::new(&q, w.embeddings[10].clone(), 0.8, true);
+    let top = |e: &Engine| {
+        e.search(&query, 5, SearchMode::Exact, &SearchFilter::default())
+            .expect("search")
+            .0
+            .iter()
+            .map(|h| h.meta.id)
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(top(&engine)[0], 11, "the place with the query's own embedding wins");
+
+    // Replace place 11 with a very different embedding: it falls out of first place.
+    let mut replaced = places(&w).swap_remove(10);
+    replaced.embedding = w.embeddings[50].iter().map(|x| -x).collect();
+    engine.upsert(replaced).expect("upsert");
+    engine.refresh();
+    assert_eq!(engine.len(), 200);
+    assert_eq!(engine.stats().tombstones, 1);
+    assert_ne!(top(&engine)[0], 11);
+
+    assert!(engine.remove(12));
+    assert!(!engine.remove(12));
+    engine.refresh();
+    let before = top(&engine);
+    assert!(!before.contains(&12));
+    let scores_before: Vec<f64> = before
+        .iter()
+        .map(|&id| engine.score_place(&query, id).expect("id").expect("s").final_score)
+        .collect();
+    engine.compact();
+    assert_eq!(engine.stats().tombstones, 0);
+    assert_eq!(engine.len(), 199);
+    assert_eq!(top(&engine), before);
+    let scores_after: Vec<f64> = before
+        .iter()
+        .map(|&id| engine.score_place(&query, id).expect("id").expect("s").final_score)
+        .collect();
+    assert_eq!(scores_before, scores_after);
+}
+
+#[test]
+fn filters_and_geographic_prior() {
+    let w = world(400, 4);
+    let engine = Engine::build(config(0.7), DIM, true, places(&w)).expect("build");
+    let query = EngineQuery::new(&w.graphs[0], w.embeddings[0].clone(), 0.8, true);
+    for mode in [SearchMode::Exact, SearchMode::Fast] {
+        let odd = SearchFilter {
+            traversal: Some("odd".into()),
+            geo: None,
+        };
+        let (hits, _) = engine.search(&query, 20, mode, &odd).expect("search");
+        assert_eq!(hits.len(), 20);
+        assert!(hits.iter().all(|h| h.meta.traversal == "odd"));
+
+        // Places are 1e-4 degrees (11.1 m) apart along a meridian: 50 m around place 100
+        // admits places 96..=104 (9 places).
+        let near = SearchFilter {
+            traversal: None,
+            geo: Some(GeoPrior {
+                lat: w.locations[100].lat,
+                lon: 7.0,
+                radius_m: 50.0,
+                mode: GeoMode::Restrict,
+                weight: 0.1,
+            }),
+        };
+        let (hits, _) = engine.search(&query, 20, mode, &near).expect("search");
+        let mut ids: Vec<i64> = hits.iter().map(|h| h.meta.id).collect();
+        ids.sort_unstable();
+        assert_eq!(ids, (97..=105).collect::<Vec<i64>>());
+        assert!(hits.iter().all(|h| h.geo.expect("geo").distance_m <= 50.0));
+    }
+    // Weight mode: every place stays eligible and the bonus is a separate part of the score.
+    let weighted = SearchFilter {
+        traversal: None,
+        geo: Some(GeoPrior {
+            lat: w.locations[300].lat,
+            lon: 7.0,
+            radius_m: 30.0,
+            mode: GeoMode::Weight,
+            weight: 1.0,
+        }),
+    };
+    let (hits, _) = engine
+        .search(&query, 400, SearchMode::Exact, &weighted)
+        .expect("search");
+    assert_eq!(hits.len(), 400);
+    for h in &hits {
+        let g = h.geo.expect("geo evidence");
+        assert_eq!(h.score, h.breakdown.final_score + g.part);
+        assert!((g.prior - (-0.5 * (g.distance_m / 30.0).powi(2)).exp()).abs() < 1e-12);
+    }
+    assert_eq!(hits[0].meta.id, 301, "the prior pulls the place at the position to the top");
+}
+
+#[test]
+fn bad_embeddings_are_errors() {
+    let w = world(10, 5);
+    let mut engine = Engine::build(config(0.7), DIM, true, places(&w)).expect("build");
+    let mut p = places(&w).swap_remove(0);
+    p.embedding = vec![0.0; DIM + 1];
+    assert_eq!(
+        engine.upsert(p.clone()),
+        Err(EngineError::Dimension {
+            expected: DIM,
+            actual: DIM + 1
+        })
+    );
+    p.embedding = vec![f32::NAN; DIM];
+    assert_eq!(engine.upsert(p), Err(EngineError::NonFinite));
+    let q = EngineQuery::new(&w.graphs[0], vec![0.0; 3], 0.8, true);
+    assert!(
+        engine
+            .search(&q, 5, SearchMode::Fast, &SearchFilter::default())
+            .is_err()
+    );
+    let _ = TfidfOptions::default();
+}
