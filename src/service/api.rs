@@ -1,0 +1,257 @@
+//! Request and response bodies of the REST API (their field names are a fixed interface).
+
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+use utoipa::{IntoParams, ToSchema};
+
+use crate::graph::SceneGraph;
+use crate::graph::stats::GraphStats;
+use crate::search::alpha::AlphaChoice;
+use crate::search::{GeoEvidence, GeoPrior, ScoreBreakdown, SearchMode};
+use crate::traversal::Location;
+
+/// One frame: exactly one of `image` (base64 or a `data:` URI), `image_url`, `description`
+/// or `graph`.
+#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct FrameIn {
+    /// Optional client frame id, kept as provenance in the merged graph.
+    #[serde(default)]
+    pub id: Option<String>,
+    #[serde(default)]
+    pub image: Option<String>,
+    #[serde(default)]
+    pub image_url: Option<String>,
+    #[serde(default)]
+    pub description: Option<String>,
+    /// A scene graph `{nodes, edges}` (see openapi/scene-graph.schema.json).
+    #[serde(default)]
+    #[schema(value_type = Object)]
+    pub graph: Option<Value>,
+}
+
+#[derive(Debug, Clone, Deserialize, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct PlaceIn {
+    pub frames: Vec<FrameIn>,
+    #[schema(value_type = LocationSchema)]
+    pub location: Location,
+    /// Defaults to `"default"`.
+    #[serde(default)]
+    pub traversal: Option<String>,
+    /// The client's key of the place, unique within its traversal.
+    pub key: String,
+}
+
+/// `{lat, lon}` in degrees (WGS84).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct LocationSchema {
+    pub lat: f64,
+    pub lon: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct FrameOut {
+    pub index: usize,
+    /// `image`, `description` or `graph`.
+    pub kind: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub image_sha256: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub description: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub captioner: Option<String>,
+    pub parser: String,
+    #[schema(value_type = Object)]
+    pub graph: Value,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct PlaceOut {
+    pub id: i64,
+    pub traversal: String,
+    pub key: String,
+    #[schema(value_type = LocationSchema)]
+    pub location: Location,
+    #[schema(value_type = Object)]
+    pub graph: SceneGraph,
+    #[schema(value_type = Object)]
+    pub stats: GraphStats,
+    pub frames: Vec<FrameOut>,
+    pub created_at: i64,
+    pub updated_at: i64,
+    /// On upsert: `inserted`, `updated` or `unchanged`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub outcome: Option<String>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct PlaceSummaryOut {
+    pub id: i64,
+    pub traversal: String,
+    pub key: String,
+    #[schema(value_type = LocationSchema)]
+    pub location: Location,
+    pub nodes: i64,
+    pub edges: i64,
+    pub updated_at: i64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct PlacePageOut {
+    pub places: Vec<PlaceSummaryOut>,
+    /// Pass as `cursor` for the next page; absent on the last page.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub next_cursor: Option<i64>,
+}
+
+#[derive(Debug, Clone, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct PlaceListParams {
+    pub traversal: Option<String>,
+    /// `lat,lon`
+    pub near: Option<String>,
+    pub radius_m: Option<f64>,
+    pub limit: Option<u32>,
+    pub cursor: Option<i64>,
+}
+
+/// A query: `frames` (fleet) or `text` (operator), not both.
+#[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct QueryIn {
+    #[serde(default)]
+    pub frames: Option<Vec<FrameIn>>,
+    #[serde(default)]
+    pub text: Option<String>,
+    /// Number of candidates (default 10, at most `search.max_k`).
+    #[serde(default)]
+    pub k: Option<usize>,
+    /// `constant`, `threshold` or `logistic`; default from `search.alpha.strategy`.
+    #[serde(default)]
+    pub alpha_strategy: Option<String>,
+    /// With the constant strategy: this α instead of `search.alpha.constant`.
+    #[serde(default)]
+    pub alpha: Option<f64>,
+    /// `fast` or `exact`; default from `search.mode`.
+    #[serde(default)]
+    #[schema(value_type = Option<String>)]
+    pub mode: Option<SearchMode>,
+    #[serde(default)]
+    pub geo: Option<GeoPrior>,
+    #[serde(default)]
+    pub traversal: Option<String>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct MatchedNode {
+    pub query_node: String,
+    pub place_node: String,
+    pub similarity: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct CandidateOut {
+    pub place_id: i64,
+    pub key: String,
+    pub traversal: String,
+    #[schema(value_type = LocationSchema)]
+    pub location: Location,
+    /// The ranking score: `breakdown.final` plus the geographic part, if any.
+    pub score: f64,
+    /// Cosine of the learned graph embeddings.
+    pub semantic: f64,
+    /// TF-IDF cosine of node phrases.
+    pub lexical: f64,
+    /// Normalised shortest-path kernel.
+    pub structural: f64,
+    pub alpha: f64,
+    /// `GET /explain/{match_id}` explains this candidate.
+    pub match_id: String,
+    #[schema(value_type = Object)]
+    pub breakdown: ScoreBreakdown,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub geo: Option<GeoEvidence>,
+    /// The strongest node correspondences (query phrase ↔ place phrase).
+    pub matched_nodes: Vec<MatchedNode>,
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema)]
+pub struct Timings {
+    pub caption_ms: f64,
+    pub parse_ms: f64,
+    pub encode_ms: f64,
+    pub search_ms: f64,
+    pub explain_ms: f64,
+    pub total_ms: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct QueryOut {
+    pub query_id: String,
+    pub candidates: Vec<CandidateOut>,
+    #[schema(value_type = Object)]
+    pub query_graph: SceneGraph,
+    #[schema(value_type = Object)]
+    pub alpha: AlphaChoice,
+    /// `exact` or `fast` (what was actually done).
+    pub mode: String,
+    /// Places scored exactly.
+    pub scored: usize,
+    pub timings: Timings,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct ImportAccepted {
+    pub job_id: String,
+    pub status: String,
+    /// Lines received.
+    pub total: i64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct ImportLineError {
+    pub line: i64,
+    pub message: String,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct ImportStatus {
+    pub job_id: String,
+    /// queued, running, succeeded, failed or cancelled.
+    pub status: String,
+    pub total: Option<i64>,
+    pub done: i64,
+    pub failed: i64,
+    /// Lines per second since the job started.
+    pub rate: Option<f64>,
+    pub eta_s: Option<f64>,
+    pub created_at: i64,
+    pub started_at: Option<i64>,
+    pub finished_at: Option<i64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<String>,
+    /// The first per-line errors (see `errors_truncated`).
+    pub errors: Vec<ImportLineError>,
+    pub errors_truncated: bool,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct Health {
+    pub status: String,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct Readiness {
+    pub ready: bool,
+    pub places: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub detail: Option<String>,
+}
+
+#[derive(Debug, Clone, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct ExplainParams {
+    /// `json` (default) or `dot` (Graphviz).
+    pub format: Option<String>,
+}

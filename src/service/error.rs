@@ -1,0 +1,77 @@
+//! Everything a service operation can fail with. The mapping to HTTP statuses and problem
+//! JSON lives in one place: [`crate::http::error`].
+
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum ServiceError {
+    /// The request body or a parameter is malformed (bad JSON, bad query string).
+    #[error("{0}")]
+    BadRequest(String),
+    #[error("missing or invalid API key")]
+    Unauthorized,
+    #[error("this API key may not {0}")]
+    Forbidden(&'static str),
+    #[error("{0}")]
+    NotFound(String),
+    #[error("{0}")]
+    Conflict(String),
+    /// Over a configured limit; names the limit.
+    #[error("{0}")]
+    TooLarge(String),
+    #[error("{0}")]
+    UnsupportedMediaType(String),
+    /// Well-formed but invalid: bad graphs, unknown strategies, out-of-range values.
+    #[error("{0}")]
+    Invalid(String),
+    /// The models or the index are still loading.
+    #[error("the service is starting: {0}")]
+    NotReady(String),
+    /// A dependency (VLM, LLM, database) is down or not configured.
+    #[error("{0}")]
+    Unavailable(String),
+    /// A dependency answered with something unusable.
+    #[error("{0}")]
+    BadGateway(String),
+    #[error("internal error: {0}")]
+    Internal(String),
+}
+
+impl ServiceError {
+    pub fn internal(e: impl std::fmt::Display) -> Self {
+        Self::Internal(e.to_string())
+    }
+}
+
+impl From<crate::store::StoreError> for ServiceError {
+    fn from(e: crate::store::StoreError) -> Self {
+        Self::Internal(format!("database: {e}"))
+    }
+}
+
+impl From<crate::place::PlaceError> for ServiceError {
+    fn from(e: crate::place::PlaceError) -> Self {
+        match e {
+            crate::place::PlaceError::TextTooLong { .. } => Self::TooLarge(e.to_string()),
+            other => Self::Invalid(other.to_string()),
+        }
+    }
+}
+
+impl From<crate::search::EngineError> for ServiceError {
+    fn from(e: crate::search::EngineError) -> Self {
+        Self::Internal(format!("search: {e}"))
+    }
+}
+
+impl From<crate::search::alpha::AlphaError> for ServiceError {
+    fn from(e: crate::search::alpha::AlphaError) -> Self {
+        Self::Invalid(e.to_string())
+    }
+}
+
+impl From<tokio::task::JoinError> for ServiceError {
+    fn from(e: tokio::task::JoinError) -> Self {
+        Self::Internal(format!("worker task: {e}"))
+    }
+}

@@ -1,0 +1,292 @@
+//! From what a client sends as frames (images, descriptions, graphs) to parser-ready
+//! [`FrameInput`]s, captioning images through the VLM and recording provenance per frame.
+
+use std::time::{Duration, Instant};
+
+use base64::Engine as _;
+use sha2::{Digest, Sha256};
+
+use super::Service;
+use super::api::FrameIn;
+use super::config::ParserBackend;
+use super::error::ServiceError;
+use crate::caption::{CaptionCache, CaptionKey, ImageInput};
+use crate::graph::SceneGraph;
+use crate::place::FrameInput;
+use crate::store::{FrameKind, NewFrame, Store};
+
+/// A frame ready for parsing, with what it came from.
+#[derive(Debug, Clone)]
+pub struct ResolvedFrame {
+    pub input: FrameInput,
+    pub kind: FrameKind,
+    pub image_sha256: Option<String>,
+    pub captioner: Option<String>,
+}
+
+/// Per-stage time spent resolving frames.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct FrameTimings {
+    pub caption: Duration,
+}
+
+/// The caption cache table of the store.
+pub struct StoreCaptionCache<'a>(pub &'a Store);
+
+#[async_trait::async_trait]
+impl CaptionCache for StoreCaptionCache<'_> {
+    async fn get(&self, key: &CaptionKey) -> Option<String> {
+        match self.0.get_caption(key).await {
+            Ok(found) => found,
+            Err(e) => {
+                tracing::warn!(error = %e, "caption cache read failed");
+                None
+            }
+        }
+    }
+
+    async fn put(&self, key: &CaptionKey, caption: &str) {
+        if let Err(e) = self.0.put_caption(key, caption).await {
+            tracing::warn!(error = %e, "caption cache write failed");
+        }
+    }
+}
+
+impl Service {
+    /// Checks the frame count and each frame's shape, then captions images.
+    pub async fn resolve_frames(
+        &self,
+        frames: &[FrameIn],
+        timings: &mut FrameTimings,
+    ) -> Result<Vec<ResolvedFrame>, ServiceError> {
+        let limits = &self.config.limits;
+        if frames.is_empty() {
+            return Err(ServiceError::Invalid("frames: at least one frame is needed".into()));
+        }
+        if frames.len() > limits.max_frames {
+            return Err(ServiceError::TooLarge(format!(
+                "frames: {} frames, more than limits.max_frames = {}",
+                frames.len(),
+                limits.max_frames
+            )));
+        }
+        let mut out = Vec::with_capacity(frames.len());
+        for (index, frame) in frames.iter().enumerate() {
+            let given = [
+                frame.image.is_some(),
+                frame.image_url.is_some(),
+                frame.description.is_some(),
+                frame.graph.is_some(),
+            ]
+            .iter()
+            .filter(|&&g| g)
+            .count();
+            if given != 1 {
+                return Err(ServiceError::Invalid(format!(
+                    "frames[{index}]: give exactly one of image, image_url, description, graph \
+                     ({given} given)"
+                )));
+            }
+            let id = frame.id.clone();
+            if let Some(text) = &frame.description {
+                out.push(ResolvedFrame {
+                    input: FrameInput::Description {
+                        id,
+                        description: text.clone(),
+                    },
+                    kind: FrameKind::Description,
+                    image_sha256: None,
+                    captioner: None,
+                });
+            } else if let Some(value) = &frame.graph {
+                let graph: SceneGraph = serde_json::from_value(value.clone()).map_err(|e| {
+                    ServiceError::Invalid(format!("frames[{index}].graph: {e}"))
+                })?;
+                out.push(ResolvedFrame {
+                    input: FrameInput::Graph { id, graph },
+                    kind: FrameKind::Graph,
+                    image_sha256: None,
+                    captioner: None,
+                });
+            } else {
+                let image = match (&frame.image, &frame.image_url) {
+                    (Some(b64), _) => self.decode_image(index, b64)?,
+                    (None, Some(url)) => self.fetch_image(index, url).await?,
+                    (None, None) => unreachable!("exactly one field is set"),
+                };
+                let started = Instant::now();
+                let (text, sha, model) = self.caption(index, &image).await?;
+                timings.caption += started.elapsed();
+                out.push(ResolvedFrame {
+                    input: FrameInput::Description {
+                        id,
+                        description: text,
+                    },
+                    kind: FrameKind::Image,
+                    image_sha256: Some(sha),
+                    captioner: Some(model),
+                });
+            }
+        }
+        Ok(out)
+    }
+
+    fn decode_image(&self, index: usize, text: &str) -> Result<ImageInput, ServiceError> {
+        let limit = self.config.limits.max_image_bytes;
+        // Base64 carries 3 bytes per 4 characters: refuse before decoding.
+        if text.len() / 4 * 3 > limit + 3 {
+            return Err(ServiceError::TooLarge(format!(
+                "frames[{index}].image: about {} bytes, more than limits.max_image_bytes = {limit}",
+                text.len() / 4 * 3
+            )));
+        }
+        let image = ImageInput::from_base64(text)
+            .map_err(|e| ServiceError::Invalid(format!("frames[{index}].image: {e}")))?;
+        if image.bytes.len() > limit {
+            return Err(ServiceError::TooLarge(format!(
+                "frames[{index}].image: {} bytes, more than limits.max_image_bytes = {limit}",
+                image.bytes.len()
+            )));
+        }
+        Ok(image)
+    }
+
+    async fn fetch_image(&self, index: usize, url: &str) -> Result<ImageInput, ServiceError> {
+        let limits = &self.config.limits;
+        if !limits.allow_image_urls {
+            return Err(ServiceError::Invalid(format!(
+                "frames[{index}].image_url: fetching images is disabled (limits.allow_image_urls)"
+            )));
+        }
+        if url.starts_with("data:") {
+            return self.decode_image(index, url);
+        }
+        if !(url.starts_with("http://") || url.starts_with("https://")) {
+            return Err(ServiceError::Invalid(format!(
+                "frames[{index}].image_url: only http(s) and data: URLs are accepted"
+            )));
+        }
+        let response = self
+            .http
+            .get(url)
+            .timeout(Duration::from_millis(limits.image_url_timeout_ms))
+            .send()
+            .await
+            .map_err(|e| ServiceError::BadGateway(format!("frames[{index}].image_url: {e}")))?;
+        if !response.status().is_success() {
+            return Err(ServiceError::BadGateway(format!(
+                "frames[{index}].image_url: the server answered {}",
+                response.status()
+            )));
+        }
+        let mut bytes = Vec::new();
+        let mut stream = response.bytes_stream();
+        use futures_util::StreamExt as _;
+        while let Some(chunk) = stream.next().await {
+            let chunk = chunk
+                .map_err(|e| ServiceError::BadGateway(format!("frames[{index}].image_url: {e}")))?;
+            if bytes.len() + chunk.len() > limits.max_image_bytes {
+                return Err(ServiceError::TooLarge(format!(
+                    "frames[{index}].image_url: more than limits.max_image_bytes = {}",
+                    limits.max_image_bytes
+                )));
+            }
+            bytes.extend_from_slice(&chunk);
+        }
+        let encoded = base64::engine::general_purpose::STANDARD.encode(&bytes);
+        ImageInput::from_base64(&encoded)
+            .map_err(|e| ServiceError::Invalid(format!("frames[{index}].image_url: {e}")))
+    }
+
+    async fn caption(
+        &self,
+        index: usize,
+        image: &ImageInput,
+    ) -> Result<(String, String, String), ServiceError> {
+        let sha: String = Sha256::digest(&image.bytes)
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
+        let Some(captioner) = &self.captioner else {
+            return Err(ServiceError::Invalid(format!(
+                "frames[{index}]: image frames need a VLM captioner, and none is configured: set \
+                 vlm.base_url and vlm.model (or send descriptions or graphs)"
+            )));
+        };
+        let caption = captioner
+            .caption_cached(image, &StoreCaptionCache(&self.store))
+            .await
+            .map_err(|e| {
+                if e.is_unavailable() {
+                    ServiceError::Unavailable(format!("frames[{index}]: VLM captioner: {e}"))
+                } else {
+                    ServiceError::BadGateway(format!("frames[{index}]: VLM captioner: {e}"))
+                }
+            })?;
+        Ok((caption.text, sha, caption.model))
+    }
+
+    /// The graph of each frame and of the merged place, parsing descriptions with the
+    /// configured parser. Returns the frames' provenance for the store.
+    pub async fn build_graphs(
+        &self,
+        frames: &[ResolvedFrame],
+    ) -> Result<(SceneGraph, Vec<NewFrame>), ServiceError> {
+        let mut inputs = Vec::with_capacity(frames.len());
+        let mut stored = Vec::with_capacity(frames.len());
+        for (index, f) in frames.iter().enumerate() {
+            // Rule-parsed and client frames merge from their original input, exactly as
+            // `t2g eval` builds places; LLM graphs merge as the graphs the LLM gave.
+            let (graph, parser, merge_input) =
+                match (&f.input, self.config.parse.backend, &self.llm_parser) {
+                    (
+                        FrameInput::Description { description, id },
+                        ParserBackend::Llm,
+                        Some(llm),
+                    ) => match llm.parse_validated(description, &self.builder, index).await {
+                        Ok(g) => {
+                            let input = FrameInput::Graph {
+                                id: id.clone(),
+                                graph: g.clone(),
+                            };
+                            (g, format!("llm:{}", llm.model()), input)
+                        }
+                        Err(e) => {
+                            tracing::warn!(error = %e, "LLM parser failed; using the rule parser");
+                            let g = self.builder.frame_graph(index, &f.input)?;
+                            (g, "rules".to_owned(), f.input.clone())
+                        }
+                    },
+                    (FrameInput::Description { .. }, _, _) => {
+                        let g = self.builder.frame_graph(index, &f.input)?;
+                        (g, "rules".to_owned(), f.input.clone())
+                    }
+                    (FrameInput::Graph { .. }, _, _) => {
+                        let g = self.builder.frame_graph(index, &f.input)?;
+                        (g, "client".to_owned(), f.input.clone())
+                    }
+                };
+            stored.push(NewFrame {
+                kind: f.kind,
+                image_sha256: f.image_sha256.clone(),
+                description: match &f.input {
+                    FrameInput::Description { description, .. } => Some(description.clone()),
+                    FrameInput::Graph { .. } => None,
+                },
+                graph: serde_json::to_value(&graph).map_err(ServiceError::internal)?,
+                captioner: f.captioner.clone(),
+                parser,
+            });
+            inputs.push(merge_input);
+        }
+        let place = self.builder.build(&inputs)?;
+        if place.nodes.is_empty() {
+            return Err(ServiceError::Invalid(
+                "no static object was recognised in the frames (vehicles, people and weather \
+                 are ignored)"
+                    .into(),
+            ));
+        }
+        Ok((place, stored))
+    }
+}

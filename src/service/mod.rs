@@ -1,0 +1,161 @@
+//! The service behind `t2g serve`: the store, the models and the ranking engine, and the
+//! operations the HTTP routes call (upsert a place, query, explain, import).
+//!
+//! Start-up is two-phase so that `/healthz` answers at once and `/readyz` turns true only when
+//! the models are loaded and the in-memory index is rebuilt from SQLite: [`Service::open`]
+//! opens the database, [`Service::load`] does the rest.
+
+pub mod api;
+pub mod config;
+pub mod error;
+pub mod frames;
+pub mod imports;
+pub mod index;
+pub mod models;
+pub mod places;
+pub mod query;
+
+use std::sync::{Arc, OnceLock, RwLock};
+use std::time::Instant;
+
+use tokio::sync::Semaphore;
+
+pub use error::ServiceError;
+
+use crate::caption::{ChatClient, VlmCaptioner};
+use crate::config::Config;
+use crate::parse::llm::LlmParser;
+use crate::place::PlaceBuilder;
+use crate::search::Engine;
+use crate::store::Store;
+use models::Models;
+
+/// What is only there once start-up finished.
+pub struct Loaded {
+    pub models: Models,
+    pub engine: RwLock<Engine>,
+}
+
+pub struct Service {
+    pub config: Config,
+    pub store: Store,
+    pub builder: PlaceBuilder,
+    pub captioner: Option<VlmCaptioner>,
+    pub llm_parser: Option<LlmParser>,
+    pub http: reqwest::Client,
+    /// Bounds CPU-bound work (parsing, GAT, search) to the cores there are.
+    pub cpu: Semaphore,
+    pub imports: imports::ImportRunner,
+    loaded: OnceLock<Loaded>,
+    load_error: OnceLock<String>,
+    started: Instant,
+}
+
+impl Service {
+    /// Opens the database and sets up the clients; models and index come with [`Self::load`].
+    pub async fn open(config: Config) -> anyhow::Result<Arc<Self>> {
+        let store = Store::open(&config.server.data_dir, &config.store).await?;
+        let builder = PlaceBuilder::from_config(&config)?;
+        let captioner = if config.vlm.base_url.trim().is_empty() {
+            None
+        } else {
+            Some(VlmCaptioner::new(ChatClient::new(config.vlm.clone(), "vlm")?))
+        };
+        let llm_parser = if config.llm.base_url.trim().is_empty() {
+            None
+        } else {
+            Some(LlmParser::new(ChatClient::new(config.llm.clone(), "llm")?))
+        };
+        if config.parse.backend == config::ParserBackend::Llm && llm_parser.is_none() {
+            anyhow::bail!("parse.backend = \"llm\" needs llm.base_url and llm.model");
+        }
+        let workers = match config.server.cpu_workers {
+            0 => std::thread::available_parallelism().map_or(2, |n| n.get()),
+            n => n,
+        };
+        Ok(Arc::new(Self {
+            store,
+            builder,
+            captioner,
+            llm_parser,
+            http: reqwest::Client::builder()
+                .user_agent(concat!("t2g/", env!("CARGO_PKG_VERSION")))
+                .build()?,
+            cpu: Semaphore::new(workers),
+            imports: imports::ImportRunner::default(),
+            loaded: OnceLock::new(),
+            load_error: OnceLock::new(),
+            started: Instant::now(),
+            config,
+        }))
+    }
+
+    /// Loads the models, rebuilds the index from SQLite, then resumes unfinished imports.
+    pub async fn load(self: &Arc<Self>) -> anyhow::Result<()> {
+        let started = Instant::now();
+        let this = self.clone();
+        let handle = tokio::runtime::Handle::current();
+        let models = tokio::task::spawn_blocking(move || {
+            Models::load(&this.config.models, this.store.clone(), handle)
+        })
+        .await??;
+        let engine = index::rebuild(self, &models).await?;
+        tracing::info!(
+            places = engine.len(),
+            seconds = started.elapsed().as_secs_f64(),
+            "index rebuilt from the database"
+        );
+        metrics::gauge!("t2g_index_places").set(engine.len() as f64);
+        if self
+            .loaded
+            .set(Loaded {
+                models,
+                engine: RwLock::new(engine),
+            })
+            .is_err()
+        {
+            anyhow::bail!("the service was already loaded");
+        }
+        imports::resume_unfinished(self).await?;
+        Ok(())
+    }
+
+    /// Records why loading failed, for `/readyz`.
+    pub fn set_load_error(&self, message: String) {
+        let _ = self.load_error.set(message);
+    }
+
+    pub fn loaded(&self) -> Result<&Loaded, ServiceError> {
+        self.loaded.get().ok_or_else(|| match self.load_error.get() {
+            Some(e) => ServiceError::Unavailable(format!("start-up failed: {e}")),
+            None => ServiceError::NotReady("models and index are loading".into()),
+        })
+    }
+
+    pub fn is_ready(&self) -> bool {
+        self.loaded.get().is_some()
+    }
+
+    pub fn load_error(&self) -> Option<&str> {
+        self.load_error.get().map(String::as_str)
+    }
+
+    pub fn uptime_s(&self) -> f64 {
+        self.started.elapsed().as_secs_f64()
+    }
+
+    /// Runs CPU-bound `f` on the blocking pool, at most `cpu_workers` at a time.
+    pub async fn cpu<T, F>(self: &Arc<Self>, f: F) -> Result<T, ServiceError>
+    where
+        T: Send + 'static,
+        F: FnOnce(&Self) -> Result<T, ServiceError> + Send + 'static,
+    {
+        let _permit = self
+            .cpu
+            .acquire()
+            .await
+            .map_err(|_| ServiceError::Unavailable("shutting down".into()))?;
+        let this = self.clone();
+        tokio::task::spawn_blocking(move || f(&this)).await?
+    }
+}

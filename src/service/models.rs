@@ -1,0 +1,154 @@
+//! The learned models behind the service: the phrase encoder (behind an in-memory LRU and a
+//! persistent SQLite phrase table, so each phrase is encoded once per deployment) and the GAT.
+//!
+//! Everything here is CPU-bound and synchronous: call it from `spawn_blocking` (the
+//! SQLite-backed phrase table bridges into the async store with `Handle::block_on`, which is
+//! only allowed off the async worker threads).
+
+use std::path::Path;
+
+use anyhow::Context;
+use sha2::{Digest, Sha256};
+use tokio::runtime::Handle;
+
+use crate::encode::gat::{EncoderFeatures, GatEncoder, PhraseFeatures};
+use crate::encode::{CachedEncoder, EncodeError, OnnxPhraseEncoder, PhraseEncoder};
+use crate::graph::SceneGraph;
+use crate::service::config::ModelsConfig;
+use crate::store::Store;
+
+/// The ONNX encoder with the SQLite phrase table in front of it.
+pub struct StoreBackedEncoder {
+    inner: OnnxPhraseEncoder,
+    store: Store,
+    handle: Handle,
+}
+
+impl PhraseEncoder for StoreBackedEncoder {
+    fn id(&self) -> &str {
+        self.inner.id()
+    }
+
+    fn dim(&self) -> usize {
+        self.inner.dim()
+    }
+
+    fn encode(&self, phrases: &[&str]) -> Result<Vec<Vec<f32>>, EncodeError> {
+        let owned: Vec<String> = phrases.iter().map(|p| (*p).to_owned()).collect();
+        let mut found = match self
+            .handle
+            .block_on(self.store.phrase_vectors(self.id(), &owned))
+        {
+            Ok(found) => found,
+            Err(e) => {
+                // The table is a cache: a read failure costs time, not correctness.
+                tracing::warn!(error = %e, "phrase table read failed");
+                Default::default()
+            }
+        };
+        found.retain(|_, v| v.len() == self.dim());
+        let missing: Vec<&str> = phrases
+            .iter()
+            .copied()
+            .filter(|p| !found.contains_key(*p))
+            .collect();
+        metrics::counter!("t2g_phrase_table_total", "outcome" => "hit")
+            .increment((phrases.len() - missing.len()) as u64);
+        metrics::counter!("t2g_phrase_table_total", "outcome" => "miss")
+            .increment(missing.len() as u64);
+        if !missing.is_empty() {
+            let vectors = self.inner.encode(&missing)?;
+            let rows: Vec<(String, Vec<f32>)> = missing
+                .iter()
+                .map(|p| (*p).to_owned())
+                .zip(vectors)
+                .collect();
+            if let Err(e) = self
+                .handle
+                .block_on(self.store.put_phrase_vectors(self.id(), &rows))
+            {
+                tracing::warn!(error = %e, "phrase table write failed");
+            }
+            found.extend(rows);
+        }
+        phrases
+            .iter()
+            .map(|p| {
+                found
+                    .get(*p)
+                    .cloned()
+                    .ok_or_else(|| EncodeError::Output(format!("no vector for phrase {p:?}")))
+            })
+            .collect()
+    }
+}
+
+pub type Features = EncoderFeatures<CachedEncoder<StoreBackedEncoder>>;
+
+pub struct Models {
+    pub features: Features,
+    pub gat: GatEncoder,
+    /// Keys stored embeddings: the encoder id and a digest of the GAT weights.
+    pub model_id: String,
+}
+
+impl Models {
+    /// Loads both models; fails with one clear error naming the missing or bad file.
+    pub fn load(config: &ModelsConfig, store: Store, handle: Handle) -> anyhow::Result<Self> {
+        let encoder = OnnxPhraseEncoder::load(
+            &config.encoder_dir,
+            config.ort_dylib.as_deref(),
+            config.encoder_threads.max(1),
+        )
+        .with_context(|| {
+            format!(
+                "phrase encoder in {} (run scripts/setup-models.sh)",
+                config.encoder_dir.display()
+            )
+        })?;
+        let backed = StoreBackedEncoder {
+            inner: encoder,
+            store,
+            handle,
+        };
+        let features = EncoderFeatures(CachedEncoder::new(backed, config.phrase_cache_capacity));
+        let gat = GatEncoder::load_for(&config.gat_dir, &features)
+            .with_context(|| format!("GAT checkpoint {}", config.gat_dir.display()))?;
+        let model_id = model_id(&config.gat_dir, features.id())?;
+        Ok(Self {
+            features,
+            gat,
+            model_id,
+        })
+    }
+
+    pub fn dim(&self) -> usize {
+        self.gat.config().out_dim
+    }
+
+    /// One L2-normalised embedding per graph.
+    pub fn embed(&self, graphs: &[SceneGraph]) -> anyhow::Result<Vec<Vec<f32>>> {
+        let mut out = Vec::with_capacity(graphs.len());
+        for chunk in graphs.chunks(64) {
+            out.extend(self.gat.embed(chunk, &self.features)?);
+        }
+        Ok(out)
+    }
+
+    /// Phrase vectors (for explanations' node similarity).
+    pub fn phrases(&self, phrases: &[&str]) -> anyhow::Result<Vec<Vec<f32>>> {
+        self.features.features(phrases)
+    }
+
+    pub fn cache_stats(&self) -> crate::encode::CacheStats {
+        self.features.0.stats()
+    }
+}
+
+fn model_id(gat_dir: &Path, encoder_id: &str) -> anyhow::Result<String> {
+    let path = gat_dir.join("model.safetensors");
+    let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let digest = Sha256::digest(&bytes);
+    let hex: String = digest.iter().take(8).map(|b| format!("{b:02x}")).collect();
+    Ok(format!("gat-{hex}+{encoder_id}"))
+}

@@ -1,0 +1,247 @@
+//! Storing, reading, listing and deleting places.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use super::Service;
+use super::api::{FrameOut, PlaceIn, PlaceOut, PlacePageOut, PlaceSummaryOut};
+use super::error::ServiceError;
+use super::frames::FrameTimings;
+use crate::graph::SceneGraph;
+use crate::graph::stats::stats;
+use crate::search::{IndexedPlace, PlaceMeta};
+use crate::store::{NewFrame, NewPlace, PlaceFilter, StoredPlace, UpsertOutcome};
+use crate::traversal::Location;
+
+pub const DEFAULT_TRAVERSAL: &str = "default";
+
+/// A place built and embedded, ready to be stored and indexed.
+pub struct PreparedPlace {
+    pub new: NewPlace,
+    pub graph: SceneGraph,
+}
+
+impl Service {
+    /// Checks the place's identity fields.
+    pub fn check_place_fields(
+        &self,
+        traversal: &str,
+        key: &str,
+        location: Location,
+    ) -> Result<(), ServiceError> {
+        if key.trim().is_empty() {
+            return Err(ServiceError::Invalid("key: must not be empty".into()));
+        }
+        if key.len() > 256 || traversal.len() > 256 {
+            return Err(ServiceError::TooLarge(
+                "key and traversal: at most 256 bytes each".into(),
+            ));
+        }
+        if traversal.trim().is_empty() {
+            return Err(ServiceError::Invalid("traversal: must not be empty".into()));
+        }
+        if !location.is_valid() {
+            return Err(ServiceError::Invalid(format!(
+                "location: ({}, {}) is not a valid latitude/longitude",
+                location.lat, location.lon
+            )));
+        }
+        Ok(())
+    }
+
+    /// Frames → graphs → embedding, without storing anything.
+    pub async fn prepare_place(
+        self: &Arc<Self>,
+        input: &PlaceIn,
+    ) -> Result<PreparedPlace, ServiceError> {
+        let traversal = input
+            .traversal
+            .clone()
+            .unwrap_or_else(|| DEFAULT_TRAVERSAL.to_owned());
+        self.check_place_fields(&traversal, &input.key, input.location)?;
+        let mut timings = FrameTimings::default();
+        let frames = self.resolve_frames(&input.frames, &mut timings).await?;
+        let (graph, stored_frames) = self.build_graphs(&frames).await?;
+        let mut prepared = self
+            .embed_places(vec![(traversal, input.key.clone(), input.location, graph, stored_frames)])
+            .await?;
+        prepared
+            .pop()
+            .ok_or_else(|| ServiceError::Internal("no place prepared".into()))
+    }
+
+    /// Embeds built places in one batch.
+    pub async fn embed_places(
+        self: &Arc<Self>,
+        places: Vec<(String, String, Location, SceneGraph, Vec<NewFrame>)>,
+    ) -> Result<Vec<PreparedPlace>, ServiceError> {
+        self.loaded()?;
+        let graphs: Vec<SceneGraph> = places.iter().map(|p| p.3.clone()).collect();
+        let started = Instant::now();
+        let (embeddings, model_id) = self
+            .cpu(move |s| {
+                let loaded = s.loaded()?;
+                let e = loaded
+                    .models
+                    .embed(&graphs)
+                    .map_err(|e| ServiceError::Internal(format!("embedding: {e:#}")))?;
+                Ok((e, loaded.models.model_id.clone()))
+            })
+            .await?;
+        metrics::histogram!("t2g_embed_seconds").record(started.elapsed().as_secs_f64());
+        Ok(places
+            .into_iter()
+            .zip(embeddings)
+            .map(|((traversal, key, location, graph, frames), e)| PreparedPlace {
+                new: NewPlace {
+                    traversal,
+                    key,
+                    lat: location.lat,
+                    lon: location.lon,
+                    graph: serde_json::to_value(&graph).unwrap_or_default(),
+                    stats: serde_json::to_value(stats(&graph)).unwrap_or_default(),
+                    frames,
+                    embedding: Some((model_id.clone(), e)),
+                },
+                graph,
+            })
+            .collect())
+    }
+
+    /// Adds or replaces the stored place in the in-memory index.
+    pub fn index_place(&self, id: i64, prepared: &PreparedPlace) -> Result<(), ServiceError> {
+        let loaded = self.loaded()?;
+        let Some((_, embedding)) = &prepared.new.embedding else {
+            return Err(ServiceError::Internal("place without embedding".into()));
+        };
+        let place = IndexedPlace::new(
+            PlaceMeta {
+                id,
+                key: prepared.new.key.clone(),
+                traversal: prepared.new.traversal.clone(),
+                location: Location {
+                    lat: prepared.new.lat,
+                    lon: prepared.new.lon,
+                },
+            },
+            &prepared.graph,
+            embedding.clone(),
+            self.config.kernel.labelled,
+        );
+        let mut engine = loaded
+            .engine
+            .write()
+            .map_err(|_| ServiceError::Internal("index lock poisoned".into()))?;
+        engine.upsert(place)?;
+        metrics::gauge!("t2g_index_places").set(engine.len() as f64);
+        Ok(())
+    }
+
+    /// `POST /places`: idempotent upsert on (traversal, key).
+    pub async fn upsert_place(self: &Arc<Self>, input: PlaceIn) -> Result<PlaceOut, ServiceError> {
+        let prepared = self.prepare_place(&input).await?;
+        let (stored, outcome) = self.store.upsert_place(&prepared.new).await?;
+        if outcome != UpsertOutcome::Unchanged || !self.indexed(stored.id) {
+            self.index_place(stored.id, &prepared)?;
+        }
+        let mut out = place_out(stored)?;
+        out.outcome = Some(
+            match outcome {
+                UpsertOutcome::Inserted => "inserted",
+                UpsertOutcome::Updated => "updated",
+                UpsertOutcome::Unchanged => "unchanged",
+            }
+            .to_owned(),
+        );
+        Ok(out)
+    }
+
+    fn indexed(&self, id: i64) -> bool {
+        self.loaded()
+            .ok()
+            .and_then(|l| l.engine.read().ok().map(|e| e.contains(id)))
+            .unwrap_or(false)
+    }
+
+    pub async fn get_place(&self, id: i64) -> Result<PlaceOut, ServiceError> {
+        match self.store.get_place(id).await? {
+            Some(p) => place_out(p),
+            None => Err(ServiceError::NotFound(format!("no place with id {id}"))),
+        }
+    }
+
+    pub async fn delete_place(&self, id: i64) -> Result<(), ServiceError> {
+        let loaded = self.loaded()?;
+        if !self.store.delete_place(id).await? {
+            return Err(ServiceError::NotFound(format!("no place with id {id}")));
+        }
+        let mut engine = loaded
+            .engine
+            .write()
+            .map_err(|_| ServiceError::Internal("index lock poisoned".into()))?;
+        engine.remove(id);
+        // HNSW cannot delete: rebuild once tombstones are a fifth of the index.
+        if engine.tombstone_ratio() > 0.2 {
+            engine.compact();
+        }
+        metrics::gauge!("t2g_index_places").set(engine.len() as f64);
+        Ok(())
+    }
+
+    pub async fn list_places(&self, filter: PlaceFilter) -> Result<PlacePageOut, ServiceError> {
+        let page = self.store.list_places(&filter).await?;
+        Ok(PlacePageOut {
+            places: page
+                .places
+                .into_iter()
+                .map(|p| PlaceSummaryOut {
+                    id: p.id,
+                    traversal: p.traversal,
+                    key: p.key,
+                    location: Location {
+                        lat: p.lat,
+                        lon: p.lon,
+                    },
+                    nodes: p.nodes,
+                    edges: p.edges,
+                    updated_at: p.updated_at,
+                })
+                .collect(),
+            next_cursor: page.next_cursor,
+        })
+    }
+}
+
+pub fn place_out(p: StoredPlace) -> Result<PlaceOut, ServiceError> {
+    let graph: SceneGraph = serde_json::from_value(p.graph)
+        .map_err(|e| ServiceError::Internal(format!("stored graph of place {}: {e}", p.id)))?;
+    let stats = stats(&graph);
+    Ok(PlaceOut {
+        id: p.id,
+        traversal: p.traversal,
+        key: p.key,
+        location: Location {
+            lat: p.lat,
+            lon: p.lon,
+        },
+        graph,
+        stats,
+        frames: p
+            .frames
+            .into_iter()
+            .enumerate()
+            .map(|(index, f)| FrameOut {
+                index,
+                kind: f.kind.to_string(),
+                image_sha256: f.image_sha256,
+                description: f.description,
+                captioner: f.captioner,
+                parser: f.parser,
+                graph: f.graph,
+            })
+            .collect(),
+        created_at: p.created_at,
+        updated_at: p.updated_at,
+        outcome: None,
+    })
+}
