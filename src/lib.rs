@@ -1,5 +1,6 @@
 //! Text2Graph VPR: explainable visual place recognition over text scene graphs.
 
+pub mod caption;
 pub mod cli;
 pub mod config;
 pub mod encode;

@@ -74,6 +74,11 @@ impl PlaceBuilder {
         &self.parser
     }
 
+    /// Longest description accepted, in bytes (`graph.max_text_bytes`).
+    pub fn max_text_bytes(&self) -> usize {
+        self.max_text_bytes
+    }
+
     /// Parse a description (frame `index` for error messages) into a normalised graph.
     pub fn parse_description(&self, index: usize, text: &str) -> Result<SceneGraph, PlaceError> {
         if text.len() > self.max_text_bytes {

@@ -53,6 +53,7 @@
 
 pub mod gold;
 pub mod lexicon;
+pub mod llm;
 pub mod rules;
 
 use std::collections::HashMap;
