@@ -12,7 +12,12 @@ use thiserror::Error;
 use crate::graph::merge::MergeOptions;
 use crate::graph::{GraphError, GraphLimits, NormalizeOptions, Vocabulary};
 use crate::search::alpha::AlphaStrategy;
+pub use crate::caption::ChatConfig;
 pub use crate::search::config::SearchConfig;
+pub use crate::service::config::{
+    AuthConfig, LimitsConfig, ModelsConfig, ParseConfig, RetentionConfig, ServerConfig,
+};
+pub use crate::store::StoreConfig;
 
 /// The file read when no `--config` is given, relative to the working directory.
 pub const DEFAULT_CONFIG_PATH: &str = "config/default.toml";
@@ -33,6 +38,17 @@ pub struct Config {
     pub graph: GraphConfig,
     pub kernel: KernelConfig,
     pub search: SearchConfig,
+    pub server: ServerConfig,
+    pub limits: LimitsConfig,
+    pub models: ModelsConfig,
+    pub store: StoreConfig,
+    pub auth: AuthConfig,
+    pub parse: ParseConfig,
+    pub retention: RetentionConfig,
+    /// The VLM captioner for image frames (OpenAI-compatible; unset base_url = none).
+    pub vlm: ChatConfig,
+    /// The LLM scene-graph parser (used when parse.backend = "llm").
+    pub llm: ChatConfig,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -78,7 +94,13 @@ impl Config {
     /// Load defaults < file < environment. An explicit `path` must exist; without one,
     /// `config/default.toml` is read if present.
     pub fn load(path: Option<&Path>) -> Result<Self, ConfigError> {
-        Self::load_with_env(path, Env::prefixed("T2G_").split("__"))
+        // T2G_CONFIG (the file itself) and T2G_LOG (the log filter) are not config keys.
+        Self::load_with_env(
+            path,
+            Env::prefixed("T2G_")
+                .ignore(&["config", "log"])
+                .split("__"),
+        )
     }
 
     fn load_with_env(path: Option<&Path>, env: Env) -> Result<Self, ConfigError> {

@@ -2,6 +2,7 @@
 
 mod eval;
 mod graph;
+mod serve;
 mod train;
 
 use std::path::PathBuf;
@@ -33,6 +34,10 @@ pub enum Command {
     Eval(eval::EvalArgs),
     /// Train the GAT place encoder on a traversal (contrastive, InfoNCE).
     Train(train::TrainArgs),
+    /// Run the HTTP service.
+    Serve(serve::ServeArgs),
+    /// Print the OpenAPI document of the HTTP API.
+    Openapi,
 }
 
 /// Run one command; the error is meant to be printed as a single line.
@@ -42,5 +47,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Graph(command) => graph::run(command, &config),
         Command::Train(args) => train::run_train(args, &config),
         Command::Eval(args) => eval::run_eval(args, &config),
+        Command::Serve(args) => serve::run_serve(args, config),
+        Command::Openapi => {
+            print!("{}", crate::http::openapi::spec_json());
+            Ok(())
+        }
     }
 }

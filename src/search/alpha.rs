@@ -61,28 +61,28 @@ impl Default for AlphaConfig {
         // rationale). Larger, denser graphs give the kernel more to compare.
         Self {
             strategy: "constant".into(),
-            constant: 0.8,
+            constant: 0.9,
             threshold_rules: vec![
                 ThresholdRule {
                     feature: Feature::Nodes,
                     below: Some(8.0),
                     at_least: None,
-                    alpha: 0.9,
+                    alpha: 0.95,
                 },
                 ThresholdRule {
                     feature: Feature::AverageDegree,
                     below: Some(1.5),
                     at_least: None,
-                    alpha: 0.85,
+                    alpha: 0.9,
                 },
                 ThresholdRule {
                     feature: Feature::Density,
                     below: None,
                     at_least: Some(0.3),
-                    alpha: 0.7,
+                    alpha: 0.8,
                 },
             ],
-            threshold_default: 0.8,
+            threshold_default: 0.9,
             logistic_bias: 2.5,
             logistic_w_nodes: -0.05,
             logistic_w_degree: -0.3,
@@ -233,7 +233,7 @@ mod tests {
     fn constant_reports_its_alpha() {
         let s = AlphaStrategy::from_config("constant", &AlphaConfig::default()).expect("valid");
         let c = s.choose(&path(5));
-        assert_eq!((c.strategy.as_str(), c.alpha), ("constant", 0.8));
+        assert_eq!((c.strategy.as_str(), c.alpha), ("constant", 0.9));
     }
 
     #[test]
@@ -241,7 +241,7 @@ mod tests {
         let s = AlphaStrategy::from_config("threshold", &AlphaConfig::default()).expect("valid");
         // 5 nodes: the node rule fires first.
         let small = s.choose(&path(5));
-        assert_eq!(small.alpha, 0.9);
+        assert_eq!(small.alpha, 0.95);
         assert!(
             small.reason.starts_with("nodes 5.000 < 8"),
             "{}",
@@ -249,7 +249,7 @@ mod tests {
         );
         // A 12-node path: average degree 22/12 ≈ 1.83, density 0.167 → no rule.
         let long = s.choose(&path(12));
-        assert_eq!(long.alpha, 0.8);
+        assert_eq!(long.alpha, 0.9);
         assert!(long.reason.starts_with("no rule applies"));
     }
 

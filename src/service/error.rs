@@ -14,6 +14,8 @@ pub enum ServiceError {
     Forbidden(&'static str),
     #[error("{0}")]
     NotFound(String),
+    #[error("method not allowed on this route")]
+    MethodNotAllowed,
     #[error("{0}")]
     Conflict(String),
     /// Over a configured limit; names the limit.

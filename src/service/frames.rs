@@ -217,7 +217,7 @@ impl Service {
             .caption_cached(image, &StoreCaptionCache(&self.store))
             .await
             .map_err(|e| {
-                if e.is_unavailable() {
+                if e.is_dependency_down() {
                     ServiceError::Unavailable(format!("frames[{index}]: VLM captioner: {e}"))
                 } else {
                     ServiceError::BadGateway(format!("frames[{index}]: VLM captioner: {e}"))
@@ -249,7 +249,7 @@ impl Service {
                                 id: id.clone(),
                                 graph: g.clone(),
                             };
-                            (g, format!("llm:{}", llm.model()), input)
+                            (g, format!("llm:{}", llm.client().model()), input)
                         }
                         Err(e) => {
                             tracing::warn!(error = %e, "LLM parser failed; using the rule parser");

@@ -22,7 +22,8 @@ use tokio::sync::Semaphore;
 
 pub use error::ServiceError;
 
-use crate::caption::{ChatClient, VlmCaptioner};
+use crate::caption::client::{ChatClient, ModelRole};
+use crate::caption::captioner::VlmCaptioner;
 use crate::config::Config;
 use crate::parse::llm::LlmParser;
 use crate::place::PlaceBuilder;
@@ -59,12 +60,12 @@ impl Service {
         let captioner = if config.vlm.base_url.trim().is_empty() {
             None
         } else {
-            Some(VlmCaptioner::new(ChatClient::new(config.vlm.clone(), "vlm")?))
+            Some(VlmCaptioner::new(ChatClient::new(ModelRole::Vlm, config.vlm.clone())?))
         };
         let llm_parser = if config.llm.base_url.trim().is_empty() {
             None
         } else {
-            Some(LlmParser::new(ChatClient::new(config.llm.clone(), "llm")?))
+            Some(LlmParser::new(ChatClient::new(ModelRole::Llm, config.llm.clone())?))
         };
         if config.parse.backend == config::ParserBackend::Llm && llm_parser.is_none() {
             anyhow::bail!("parse.backend = \"llm\" needs llm.base_url and llm.model");

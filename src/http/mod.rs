@@ -1,0 +1,114 @@
+//! The REST API: axum routes over [`Service`], with request ids, tracing, metrics, optional
+//! API keys, body limits, a timeout and a panic guard.
+
+pub mod auth;
+pub mod error;
+pub mod extract;
+pub mod metrics;
+pub mod openapi;
+pub mod routes;
+
+use std::any::Any;
+use std::sync::Arc;
+use std::time::Duration;
+
+use axum::Router;
+use axum::extract::DefaultBodyLimit;
+use axum::http::{HeaderName, Request, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
+use tower_http::timeout::TimeoutLayer;
+use tower_http::trace::TraceLayer;
+use utoipa::OpenApi as _;
+use utoipa_swagger_ui::SwaggerUi;
+
+use crate::service::{Service, ServiceError};
+
+const REQUEST_ID: HeaderName = HeaderName::from_static("x-request-id");
+
+pub fn router(service: Arc<Service>) -> Router {
+    metrics::install();
+    let limits = &service.config.limits;
+    let api = Router::new()
+        .route("/places", post(routes::places::upsert).get(routes::places::list))
+        .route(
+            "/places/{id}",
+            get(routes::places::get).delete(routes::places::delete),
+        )
+        .route("/queries", post(routes::queries::query))
+        .route("/explain/{match_id}", get(routes::queries::explain))
+        .route(
+            "/imports",
+            // Streamed to disk under limits.max_import_bytes, not buffered.
+            post(routes::imports::create).layer(DefaultBodyLimit::disable()),
+        )
+        .route(
+            "/imports/{id}",
+            get(routes::imports::status).delete(routes::imports::cancel),
+        )
+        .route("/healthz", get(routes::health::healthz))
+        .route("/readyz", get(routes::health::readyz))
+        .route("/metrics", get(routes::health::metrics))
+        .fallback(not_found)
+        .method_not_allowed_fallback(method_not_allowed)
+        .layer(DefaultBodyLimit::max(limits.max_body_bytes))
+        .layer(axum::middleware::from_fn_with_state(
+            service.clone(),
+            auth::require_key,
+        ))
+        .layer(axum::middleware::from_fn(metrics::track))
+        .with_state(service.clone());
+    let timeout = Duration::from_millis(service.config.server.request_timeout_ms);
+    Router::new()
+        .merge(SwaggerUi::new("/docs").url("/openapi.json", openapi::ApiDoc::openapi()))
+        .merge(api)
+        .layer(CatchPanicLayer::custom(panic_response))
+        .layer(TimeoutLayer::with_status_code(
+            StatusCode::SERVICE_UNAVAILABLE,
+            timeout,
+        ))
+        .layer(PropagateRequestIdLayer::new(REQUEST_ID))
+        .layer(
+            TraceLayer::new_for_http().make_span_with(|request: &Request<_>| {
+                let id = request
+                    .headers()
+                    .get(REQUEST_ID)
+                    .and_then(|v| v.to_str().ok())
+                    .unwrap_or("-");
+                tracing::info_span!("request", method = %request.method(), path = %request.uri().path(), request_id = %id)
+            }),
+        )
+        .layer(SetRequestIdLayer::new(REQUEST_ID, MakeRequestUuid))
+}
+
+async fn not_found() -> ServiceError {
+    ServiceError::NotFound("no such route".into())
+}
+
+async fn method_not_allowed() -> ServiceError {
+    ServiceError::MethodNotAllowed
+}
+
+fn panic_response(_: Box<dyn Any + Send + 'static>) -> Response {
+    ServiceError::Internal("the request handler panicked; the service is still running".into())
+        .into_response()
+}
+
+/// Serves until `shutdown` resolves, then stops accepting, lets in-flight requests finish
+/// and parks running imports where they can resume.
+pub async fn serve(
+    service: Arc<Service>,
+    listener: tokio::net::TcpListener,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    let app = router(service.clone());
+    let grace = Duration::from_millis(service.config.server.shutdown_grace_ms);
+    let result = axum::serve(listener, app)
+        .with_graceful_shutdown(shutdown)
+        .await;
+    let _ = tokio::time::timeout(grace, service.imports.shutdown()).await;
+    service.store.close().await;
+    result
+}

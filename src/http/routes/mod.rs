@@ -1,0 +1,6 @@
+//! One module per resource.
+
+pub mod health;
+pub mod imports;
+pub mod places;
+pub mod queries;

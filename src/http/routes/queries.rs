@@ -1,0 +1,52 @@
+//! `POST /queries` and `GET /explain/{match_id}`.
+
+use std::sync::Arc;
+
+use axum::extract::State;
+use axum::http::header;
+use axum::response::{IntoResponse, Response};
+
+use crate::http::error::Problem;
+use crate::http::extract::{Json, Path, Query};
+use crate::service::api::{ExplainParams, QueryIn, QueryOut};
+use crate::service::query::MatchExplanation;
+use crate::service::{Service, ServiceError};
+
+/// Where is this? Frames (fleet) or free text (operator) → ranked places.
+#[utoipa::path(post, path = "/queries", tag = "queries", request_body = QueryIn,
+    responses((status = 200, body = QueryOut), (status = 400, body = Problem),
+        (status = 413, body = Problem), (status = 415, body = Problem),
+        (status = 422, body = Problem), (status = 503, body = Problem)))]
+pub async fn query(
+    State(service): State<Arc<Service>>,
+    Json(input): Json<QueryIn>,
+) -> Result<axum::Json<QueryOut>, ServiceError> {
+    Ok(axum::Json(service.query(input).await?))
+}
+
+/// Why a place matched: correspondences, agreeing relations, unmatched objects, shared
+/// shortest-path features and the score decomposition; `?format=dot` for Graphviz.
+#[utoipa::path(get, path = "/explain/{match_id}", tag = "queries",
+    params(("match_id" = String, Path, description = "From a query candidate"), ExplainParams),
+    responses((status = 200, body = MatchExplanation),
+        (status = 200, description = "Graphviz DOT", content_type = "text/vnd.graphviz", body = String),
+        (status = 404, body = Problem), (status = 422, body = Problem)))]
+pub async fn explain(
+    State(service): State<Arc<Service>>,
+    Path(match_id): Path<String>,
+    Query(params): Query<ExplainParams>,
+) -> Result<Response, ServiceError> {
+    let stored = service.explanation(&match_id).await?;
+    match params.format.as_deref() {
+        None | Some("json") => Ok(axum::Json(stored).into_response()),
+        Some("dot") => {
+            let dot = stored
+                .explanation
+                .to_dot(&stored.query_graph, &stored.place_graph);
+            Ok(([(header::CONTENT_TYPE, "text/vnd.graphviz; charset=utf-8")], dot).into_response())
+        }
+        Some(other) => Err(ServiceError::Invalid(format!(
+            "format: expected json or dot, got {other:?}"
+        ))),
+    }
+}
