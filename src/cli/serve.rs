@@ -1,8 +1,6 @@
 //! `t2g serve`: the long-running HTTP service.
 
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::time::Duration;
 
 use anyhow::Context;
 use clap::Args;
@@ -57,37 +55,10 @@ async fn serve(config: Config) -> anyhow::Result<()> {
         .await
         .context("cannot open the service")?;
     tracing::info!(addr = %listener.local_addr()?, data_dir = %service.config.server.data_dir.display(), "listening");
-    spawn_background(&service);
+    service.start_background();
     crate::http::serve(service, listener, shutdown_signal()).await?;
     tracing::info!("stopped");
     Ok(())
-}
-
-/// Loads models and index (readiness) and prunes expired matches.
-pub fn spawn_background(service: &Arc<Service>) {
-    let loading = service.clone();
-    tokio::spawn(async move {
-        if let Err(e) = loading.load().await {
-            tracing::error!(error = %format!("{e:#}"), "start-up failed");
-            loading.set_load_error(format!("{e:#}"));
-        } else {
-            tracing::info!("ready");
-        }
-    });
-    let pruning = service.clone();
-    tokio::spawn(async move {
-        let retention = pruning.config.retention.clone();
-        let mut every = tokio::time::interval(Duration::from_secs(retention.prune_interval_s.max(1)));
-        loop {
-            every.tick().await;
-            let cutoff = crate::store::now_ms() - (retention.matches_hours * 3_600_000.0) as i64;
-            match pruning.store.prune_matches(cutoff).await {
-                Ok(0) => {}
-                Ok(n) => tracing::info!(queries = n, "expired matches pruned"),
-                Err(e) => tracing::warn!(error = %e, "pruning matches failed"),
-            }
-        }
-    });
 }
 
 async fn shutdown_signal() {

@@ -16,7 +16,7 @@ pub mod places;
 pub mod query;
 
 use std::sync::{Arc, OnceLock, RwLock};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use tokio::sync::Semaphore;
 
@@ -119,6 +119,33 @@ impl Service {
         }
         imports::resume_unfinished(self).await?;
         Ok(())
+    }
+
+/// Loads models and index (readiness) and prunes expired matches.
+    pub fn start_background(self: &Arc<Self>) {
+        let loading = self.clone();
+        tokio::spawn(async move {
+            if let Err(e) = loading.load().await {
+                tracing::error!(error = %format!("{e:#}"), "start-up failed");
+                loading.set_load_error(format!("{e:#}"));
+            } else {
+                tracing::info!("ready");
+            }
+        });
+        let pruning = self.clone();
+        tokio::spawn(async move {
+            let retention = pruning.config.retention.clone();
+            let mut every = tokio::time::interval(Duration::from_secs(retention.prune_interval_s.max(1)));
+            loop {
+                every.tick().await;
+                let cutoff = crate::store::now_ms() - (retention.matches_hours * 3_600_000.0) as i64;
+                match pruning.store.prune_matches(cutoff).await {
+                    Ok(0) => {}
+                    Ok(n) => tracing::info!(queries = n, "expired matches pruned"),
+                    Err(e) => tracing::warn!(error = %e, "pruning matches failed"),
+                }
+            }
+        });
     }
 
     /// Records why loading failed, for `/readyz`.

@@ -1,0 +1,451 @@
+//! The HTTP service end to end: a real server on port 0 over a temporary SQLite file, real
+//! ONNX and GAT inference. Imports, text and frame queries, explanations, the geographic
+//! prior, idempotent re-import, restart with data intact, auth and every error status.
+
+mod support;
+
+use serde_json::{Value, json};
+use support::app::{TestApp, fixture};
+
+fn small_places() -> Vec<Value> {
+    fixture("traversal-small.jsonl")
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("fixture line"))
+        .collect()
+}
+
+async fn imported_app(dir: &std::path::Path) -> TestApp {
+    let app = TestApp::spawn(dir, |_| {}).await;
+    let job = app.import(&fixture("traversal-small.jsonl"), None).await;
+    assert_eq!(job["status"], "succeeded", "{job}");
+    assert_eq!(job["done"], 10);
+    assert_eq!(job["failed"], 0);
+    app
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn import_query_explain_and_reimport() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let app = imported_app(dir.path()).await;
+
+    let (status, page) = app.get_json("/places?traversal=fixture&limit=100").await;
+    assert_eq!(status, 200);
+    assert_eq!(page["places"].as_array().expect("places").len(), 10);
+
+    // An operator's description of small-2 (the bakery), worded differently.
+    let (status, out) = app
+        .post_json(
+            "/queries",
+            &json!({"text": "a bakery with a striped awning and a sign that says ROSA'S, next to a green street sign MAPLE AVE", "k": 5}),
+        )
+        .await;
+    assert_eq!(status, 200, "{out}");
+    let candidates = out["candidates"].as_array().expect("candidates");
+    assert_eq!(candidates.len(), 5);
+    let top = &candidates[0];
+    assert_eq!(top["key"], "small-2", "{out}");
+    for c in candidates {
+        for field in [
+            "place_id",
+            "key",
+            "traversal",
+            "location",
+            "score",
+            "semantic",
+            "structural",
+            "alpha",
+            "match_id",
+        ] {
+            assert!(c.get(field).is_some(), "candidate lacks {field}: {c}");
+        }
+        let b = &c["breakdown"];
+        let parts = b["semantic_part"].as_f64().unwrap()
+            + b["lexical_part"].as_f64().unwrap()
+            + b["structural_part"].as_f64().unwrap();
+        assert!((parts - c["score"].as_f64().unwrap()).abs() < 1e-12);
+    }
+    for pair in candidates.windows(2) {
+        assert!(pair[0]["score"].as_f64() >= pair[1]["score"].as_f64());
+    }
+    assert!(!top["matched_nodes"].as_array().expect("matched").is_empty());
+    assert!(out["query_graph"]["nodes"].as_array().expect("nodes").len() >= 2);
+    assert_eq!(out["alpha"]["strategy"], "constant");
+    assert!(out["timings"]["total_ms"].as_f64().expect("timing") > 0.0);
+
+    // The dashboard asks why.
+    let match_id = top["match_id"].as_str().expect("match id");
+    let (status, explanation) = app.get_json(&format!("/explain/{match_id}")).await;
+    assert_eq!(status, 200, "{explanation}");
+    let e = &explanation["explanation"];
+    let phrases: Vec<&str> = e["correspondences"]
+        .as_array()
+        .expect("correspondences")
+        .iter()
+        .map(|c| c["place_phrase"].as_str().unwrap_or_default())
+        .collect();
+    assert!(
+        phrases.iter().any(|p| p.contains("rosa")),
+        "the signage corresponds: {phrases:?}"
+    );
+    assert_eq!(e["score"]["final"], top["breakdown"]["final"]);
+    assert!(e["summary"].as_str().expect("summary").contains("Score"));
+    let dot = app
+        .client
+        .get(app.url(&format!("/explain/{match_id}?format=dot")))
+        .send()
+        .await
+        .expect("dot");
+    assert_eq!(dot.status(), 200);
+    assert!(
+        dot.headers()["content-type"]
+            .to_str()
+            .unwrap()
+            .starts_with("text/vnd.graphviz")
+    );
+    assert!(dot.text().await.expect("text").contains("digraph"));
+
+    // Re-importing the same traversal changes nothing and duplicates nothing.
+    let job = app.import(&fixture("traversal-small.jsonl"), None).await;
+    assert_eq!(job["status"], "succeeded");
+    let (_, page) = app.get_json("/places?limit=100").await;
+    assert_eq!(page["places"].as_array().expect("places").len(), 10);
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn frames_queries_upserts_geo_prior_and_restart() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let app = imported_app(dir.path()).await;
+    let places = small_places();
+
+    // Fleet query: the frames of small-7 as descriptions, in another order.
+    let mut frames: Vec<Value> = places[7]["frames"].as_array().expect("frames").clone();
+    frames.reverse();
+    let (status, out) = app
+        .post_json("/queries", &json!({"frames": frames, "k": 3}))
+        .await;
+    assert_eq!(status, 200, "{out}");
+    assert_eq!(out["candidates"][0]["key"], "small-7");
+
+    // A frame given as a graph.
+    let graph = json!({"nodes": [
+        {"id": "1", "label": "library", "attributes": ["stone", "columns"]},
+        {"id": "2", "label": "statue", "attributes": ["bronze"]}],
+        "edges": [{"source": "2", "target": "1", "relationship": "in front of"}]});
+    let (status, out) = app
+        .post_json("/queries", &json!({"frames": [{"graph": graph}], "k": 3}))
+        .await;
+    assert_eq!(status, 200, "{out}");
+    assert_eq!(out["candidates"][0]["key"], "small-9");
+
+    // Geographic prior: within 25 m of small-5 (places are 11 m apart) only small-3..small-7.
+    let (status, out) = app
+        .post_json(
+            "/queries",
+            &json!({"text": "a library with stone columns", "k": 10,
+                    "geo": {"lat": 40.7005, "lon": -74.0, "radius_m": 25.0}}),
+        )
+        .await;
+    assert_eq!(status, 200, "{out}");
+    let keys: Vec<&str> = out["candidates"]
+        .as_array()
+        .expect("candidates")
+        .iter()
+        .map(|c| c["key"].as_str().unwrap())
+        .collect();
+    let mut sorted = keys.clone();
+    sorted.sort_unstable();
+    assert_eq!(sorted, ["small-3", "small-4", "small-5", "small-6", "small-7"]);
+    assert!(!keys.contains(&"small-9"));
+
+    // POST /places: insert, unchanged, updated; GET and DELETE.
+    let place = json!({"key": "new-1", "traversal": "extra",
+        "location": {"lat": 40.71, "lon": -74.01},
+        "frames": [{"description": "A red fire hydrant in front of a blue post office with a flag."}]});
+    let (status, created) = app.post_json("/places", &place).await;
+    assert_eq!(status, 201, "{created}");
+    assert_eq!(created["outcome"], "inserted");
+    let id = created["id"].as_i64().expect("id");
+    let labels: Vec<&str> = created["graph"]["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| n["label"].as_str().unwrap())
+        .collect();
+    assert!(labels.contains(&"hydrant") || labels.contains(&"fire hydrant"), "{labels:?}");
+    assert_eq!(created["frames"][0]["parser"], "rules");
+    let (status, again) = app.post_json("/places", &place).await;
+    assert_eq!((status, again["outcome"].as_str()), (200, Some("unchanged")));
+    assert_eq!(again["id"], id);
+    let mut changed = place.clone();
+    changed["frames"][0]["description"] = json!("A red fire hydrant next to a stone church.");
+    let (status, updated) = app.post_json("/places", &changed).await;
+    assert_eq!((status, updated["outcome"].as_str()), (200, Some("updated")));
+    assert_eq!(updated["id"], id);
+    let (status, got) = app.get_json(&format!("/places/{id}")).await;
+    assert_eq!(status, 200);
+    assert_eq!(got["key"], "new-1");
+    let (_, out) = app
+        .post_json("/queries", &json!({"text": "a stone church and a red fire hydrant", "k": 1, "traversal": "extra"}))
+        .await;
+    assert_eq!(out["candidates"][0]["place_id"], id, "{out}");
+    let r = app
+        .client
+        .delete(app.url(&format!("/places/{id}")))
+        .send()
+        .await
+        .expect("delete");
+    assert_eq!(r.status(), 204);
+    let (status, _) = app.get_json(&format!("/places/{id}")).await;
+    assert_eq!(status, 404);
+    let (_, out) = app
+        .post_json("/queries", &json!({"text": "a stone church and a red fire hydrant", "k": 10}))
+        .await;
+    assert!(
+        out["candidates"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|c| c["place_id"] != id),
+        "a deleted place is never returned"
+    );
+
+    // Restart on the same data directory: everything is still there.
+    let (_, before) = app
+        .post_json("/queries", &json!({"text": "a pizza shop with a neon sign", "k": 3}))
+        .await;
+    app.stop().await;
+    let app = TestApp::spawn(dir.path(), |_| {}).await;
+    let (_, page) = app.get_json("/places?limit=100").await;
+    assert_eq!(page["places"].as_array().unwrap().len(), 10);
+    let (_, after) = app
+        .post_json("/queries", &json!({"text": "a pizza shop with a neon sign", "k": 3}))
+        .await;
+    let ids = |v: &Value| -> Vec<Value> {
+        v["candidates"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c["place_id"].clone())
+            .collect()
+    };
+    assert_eq!(ids(&before), ids(&after));
+    assert_eq!(after["candidates"][0]["key"], "small-7");
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_error_is_problem_json_with_the_right_status() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let app = TestApp::spawn(dir.path(), |c| {
+        c.limits.max_frames = 3;
+        c.limits.max_body_bytes = 64 * 1024;
+    })
+    .await;
+    let send = |method: reqwest::Method, path: &str, ct: Option<&str>, body: String| {
+        let mut r = app.client.request(method, app.url(path)).body(body);
+        if let Some(ct) = ct {
+            r = r.header("content-type", ct);
+        }
+        r.send()
+    };
+    let json = Some("application/json");
+    let cases: Vec<(reqwest::Method, &str, Option<&str>, String, u16)> = vec![
+        (reqwest::Method::POST, "/queries", json, "{not json".into(), 400),
+        (reqwest::Method::POST, "/queries", Some("text/plain"), "{}".into(), 415),
+        (reqwest::Method::POST, "/queries", None, r#"{"text":"a tree"}"#.into(), 415),
+        (reqwest::Method::POST, "/queries", json, r#"{"text": 5}"#.into(), 422),
+        (reqwest::Method::POST, "/queries", json, r#"{"text":"a tree","bogus":1}"#.into(), 422),
+        (reqwest::Method::POST, "/queries", json, "{}".into(), 422),
+        (reqwest::Method::POST, "/queries", json, r#"{"text":"a tree","alpha_strategy":"magic"}"#.into(), 422),
+        (reqwest::Method::POST, "/queries", json, r#"{"text":"a tree","k":0}"#.into(), 422),
+        (reqwest::Method::POST, "/queries", json, r#"{"text":"a tree","k":1000}"#.into(), 422),
+        (reqwest::Method::POST, "/queries", json, r#"{"text":"a tree","geo":{"lat":99,"lon":0,"radius_m":5}}"#.into(), 422),
+        (reqwest::Method::POST, "/queries", json, format!(r#"{{"text":"{}"}}"#, "tree ".repeat(3000)), 413),
+        (reqwest::Method::POST, "/queries", json, format!(r#"{{"text":"{}"}}"#, "x".repeat(70_000)), 413),
+        (reqwest::Method::POST, "/queries", json, r#"{"frames":[{"description":"a"},{"description":"b"},{"description":"c"},{"description":"d"}]}"#.into(), 413),
+        (reqwest::Method::POST, "/queries", json, r#"{"frames":[{"graph":{"nodes":[{"id":"1","label":"tree"}],"edges":[{"source":"1","target":"9","relation":"near"}]}}]}"#.into(), 422),
+        (reqwest::Method::POST, "/queries", json, r#"{"frames":[{"description":"a tree","image":"AAAA"}]}"#.into(), 422),
+        (reqwest::Method::POST, "/queries", json, r#"{"frames":[{"image":"/9j/4AAQSkZJRgABAQ=="}]}"#.into(), 422),
+        (reqwest::Method::POST, "/places", json, r#"{"key":"","location":{"lat":1,"lon":2},"frames":[{"description":"a tree"}]}"#.into(), 422),
+        (reqwest::Method::POST, "/places", json, r#"{"key":"a","location":{"lat":100,"lon":2},"frames":[{"description":"a tree"}]}"#.into(), 422),
+        (reqwest::Method::POST, "/places", json, r#"{"key":"a","location":{"lat":1,"lon":2},"frames":[{"description":"two cars and a bus"}]}"#.into(), 422),
+        (reqwest::Method::GET, "/places/12345", None, String::new(), 404),
+        (reqwest::Method::GET, "/places/not-a-number", None, String::new(), 400),
+        (reqwest::Method::GET, "/places?limit=0", None, String::new(), 422),
+        (reqwest::Method::GET, "/places?near=1,2", None, String::new(), 422),
+        (reqwest::Method::GET, "/places?limit=abc", None, String::new(), 400),
+        (reqwest::Method::GET, "/explain/nope", None, String::new(), 404),
+        (reqwest::Method::GET, "/imports/nope", None, String::new(), 404),
+        (reqwest::Method::DELETE, "/imports/nope", None, String::new(), 404),
+        (reqwest::Method::POST, "/imports", Some("application/json"), "{}".into(), 415),
+        (reqwest::Method::POST, "/imports", Some("application/x-ndjson"), String::new(), 422),
+        (reqwest::Method::GET, "/no/such/route", None, String::new(), 404),
+        (reqwest::Method::PUT, "/queries", json, "{}".into(), 405),
+    ];
+    for (method, path, ct, body, expected) in cases {
+        let r = send(method.clone(), path, ct, body.clone()).await.expect("send");
+        let status = r.status().as_u16();
+        let problem: Value = r.json().await.unwrap_or(Value::Null);
+        assert_eq!(
+            status, expected,
+            "{method} {path} {} → {problem}",
+            &body[..body.len().min(80)]
+        );
+        assert_eq!(problem["status"], expected, "{problem}");
+        assert!(problem["type"].as_str().unwrap_or("").starts_with("/problems/"));
+        assert!(!problem["detail"].as_str().unwrap_or("").is_empty());
+    }
+    // The image refusal names the setting to change.
+    let (_, problem) = app
+        .post_json("/queries", &json!({"frames": [{"image": "/9j/4AAQSkZJRgABAQ=="}]}))
+        .await;
+    assert!(problem["detail"].as_str().unwrap().contains("vlm.base_url"), "{problem}");
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn garbage_to_every_route_never_crashes_the_service() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let app = TestApp::spawn(dir.path(), |_| {}).await;
+    let garbage: Vec<Vec<u8>> = vec![
+        vec![],
+        b"null".to_vec(),
+        b"[]".to_vec(),
+        b"{\"frames\": null}".to_vec(),
+        b"{\"frames\": [{}]}".to_vec(),
+        b"{\"frames\": [{\"graph\": {\"nodes\": \"x\"}}]}".to_vec(),
+        b"{\"text\": \"\\u0000\\u0000\"}".to_vec(),
+        b"{\"key\": 1, \"location\": [], \"frames\": 3}".to_vec(),
+        (0..=255u8).collect(),
+        "ü".repeat(5000).into_bytes(),
+        b"{\"text\": \"a\", \"geo\": {\"lat\": 1e400}}".to_vec(),
+        b"{\"nodes\":[{\"id\":1,\"label\":2}]}".to_vec(),
+    ];
+    let routes = [
+        (reqwest::Method::POST, "/places"),
+        (reqwest::Method::POST, "/queries"),
+        (reqwest::Method::POST, "/imports"),
+        (reqwest::Method::GET, "/places"),
+        (reqwest::Method::GET, "/places/1"),
+        (reqwest::Method::DELETE, "/places/1"),
+        (reqwest::Method::GET, "/explain/x"),
+        (reqwest::Method::GET, "/imports/x"),
+        (reqwest::Method::DELETE, "/imports/x"),
+        (reqwest::Method::GET, "/healthz"),
+        (reqwest::Method::GET, "/readyz"),
+        (reqwest::Method::GET, "/metrics"),
+    ];
+    for (method, path) in routes {
+        for body in &garbage {
+            for ct in ["application/json", "application/x-ndjson", "text/plain"] {
+                let r = app
+                    .client
+                    .request(method.clone(), app.url(path))
+                    .header("content-type", ct)
+                    .body(body.clone())
+                    .send()
+                    .await
+                    .expect("the server answers");
+                let status = r.status().as_u16();
+                assert!(status < 500, "{method} {path} ({ct}) → {status}");
+            }
+        }
+    }
+    // Imports of garbage are accepted as jobs whose lines fail one by one.
+    let job = app.import("not json\n{\"place\": 1}\n\n", None).await;
+    assert_eq!(job["status"], "succeeded");
+    assert_eq!(job["failed"], 2);
+    assert_eq!(job["errors"].as_array().unwrap().len(), 2);
+    assert_eq!(job["errors"][0]["line"], 1);
+    let (status, _) = app.get_json("/healthz").await;
+    assert_eq!(status, 200);
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn api_keys_guard_reads_and_writes() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let app = TestApp::spawn(dir.path(), |c| {
+        c.auth.read_key = Some("reader-secret".into());
+        c.auth.admin_key = Some("admin-secret".into());
+    })
+    .await;
+    let place = json!({"key": "k", "location": {"lat": 1.0, "lon": 2.0},
+        "frames": [{"description": "A tall oak tree next to a red barn."}]});
+    let post = |key: Option<&str>, path: &str, body: &Value| {
+        let mut r = app.client.post(app.url(path)).json(body);
+        if let Some(k) = key {
+            r = r.bearer_auth(k);
+        }
+        r.send()
+    };
+    let query = json!({"text": "a red barn"});
+    assert_eq!(post(None, "/places", &place).await.unwrap().status(), 401);
+    assert_eq!(post(Some("wrong"), "/places", &place).await.unwrap().status(), 401);
+    assert_eq!(post(Some("reader-secret"), "/places", &place).await.unwrap().status(), 403);
+    assert_eq!(post(Some("admin-secret"), "/places", &place).await.unwrap().status(), 201);
+    assert_eq!(post(None, "/queries", &query).await.unwrap().status(), 401);
+    assert_eq!(post(Some("reader-secret"), "/queries", &query).await.unwrap().status(), 200);
+    assert_eq!(post(Some("admin-secret"), "/queries", &query).await.unwrap().status(), 200);
+    let r = app
+        .client
+        .get(app.url("/places"))
+        .header("x-api-key", "reader-secret")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    for open in ["/healthz", "/readyz", "/metrics", "/openapi.json"] {
+        let r = app.client.get(app.url(open)).send().await.unwrap();
+        assert_eq!(r.status(), 200, "{open} stays open");
+    }
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn metrics_docs_and_request_ids() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let app = imported_app(dir.path()).await;
+    let (status, _) = app.post_json("/queries", &json!({"text": "a gas station"})).await;
+    assert_eq!(status, 200);
+    let r = app.client.get(app.url("/healthz")).send().await.unwrap();
+    assert!(r.headers().contains_key("x-request-id"));
+    let text = app
+        .client
+        .get(app.url("/metrics"))
+        .send()
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    for metric in [
+        "t2g_http_requests_total",
+        "t2g_http_request_duration_seconds",
+        "t2g_index_places",
+        "t2g_phrase_cache_hit_ratio",
+        "t2g_import_lines_total",
+    ] {
+        assert!(text.contains(metric), "{metric} missing from /metrics");
+    }
+    assert!(text.contains("route=\"/queries\""));
+    let docs = app.client.get(app.url("/docs/")).send().await.unwrap();
+    assert_eq!(docs.status(), 200);
+    assert!(docs.text().await.unwrap().to_lowercase().contains("swagger"));
+    let (status, spec) = app.get_json("/openapi.json").await;
+    assert_eq!(status, 200);
+    assert!(spec["paths"]["/queries"].is_object());
+    app.stop().await;
+}
+
+#[test]
+fn committed_openapi_spec_is_current() {
+    let committed = std::fs::read_to_string(support::app::project_path("openapi/openapi.json"))
+        .unwrap_or_default();
+    let current = t2g::http::openapi::spec_json();
+    assert!(
+        committed == current,
+        "openapi/openapi.json is stale: run `cargo run -- openapi > openapi/openapi.json`"
+    );
+}
