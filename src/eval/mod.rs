@@ -4,3 +4,4 @@ pub mod dataset;
 pub mod geo;
 pub mod methods;
 pub mod recall;
+pub mod served;

@@ -1,0 +1,168 @@
+//! Fused search at scale: the validation places replicated and jittered to 10k and 100k
+//! synthetic places (embedding noise, a dropped object, a moved location), queried with the
+//! validation queries. Reports fast-vs-exact top-10 agreement and memory per place, then
+//! times fast and exact top-20 on one core (after encoding).
+//!
+//! `cargo bench --bench search` (needs ../shared/data and models/; set T2G_BENCH_SIZES=10000
+//! to skip the 100k index, whose HNSW build takes a few minutes on 2 cores).
+
+use std::hint::black_box;
+use std::path::Path;
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use t2g::config::Config;
+use t2g::encode::gat::{EncoderFeatures, GatEncoder};
+use t2g::encode::{CachedEncoder, OnnxPhraseEncoder};
+use t2g::eval::dataset::Side;
+use t2g::graph::SceneGraph;
+use t2g::place::PlaceBuilder;
+use t2g::search::{
+    Engine, EngineQuery, IndexedPlace, PlaceMeta, SearchFilter, SearchMode,
+};
+use t2g::traversal::Location;
+
+const DATA: &str = "../shared/data/street360loc";
+
+struct Data {
+    db_graphs: Vec<SceneGraph>,
+    db_embeddings: Vec<Vec<f32>>,
+    db_locations: Vec<Location>,
+    queries: Vec<EngineQuery>,
+}
+
+fn load() -> Option<Data> {
+    let dir = Path::new(DATA);
+    if !dir.exists() {
+        eprintln!("search bench: {DATA} not found, skipped");
+        return None;
+    }
+    let config = Config::default();
+    let builder = PlaceBuilder::from_config(&config).ok()?;
+    let database = Side::load(&dir.join("val-database.jsonl"), &builder).ok()?;
+    let queries = Side::load(&dir.join("val-queries.jsonl"), &builder).ok()?;
+    let encoder = OnnxPhraseEncoder::load(Path::new("models/encoder"), None, 2).ok()?;
+    let features = EncoderFeatures(CachedEncoder::new(encoder, 1_000_000));
+    let model = GatEncoder::load_for("models/gat", &features).ok()?;
+    let db_embeddings = t2g::train::embed_all(&model, &database.graphs, &features).ok()?;
+    let q_embeddings = t2g::train::embed_all(&model, &queries.graphs, &features).ok()?;
+    let alpha = config.search.alpha.constant;
+    Some(Data {
+        db_locations: database.locations(),
+        queries: queries
+            .graphs
+            .iter()
+            .zip(q_embeddings)
+            .map(|(g, e)| EngineQuery::new(g, e, alpha, true))
+            .collect(),
+        db_graphs: database.graphs,
+        db_embeddings,
+    })
+}
+
+/// `n` places: copies of the database places, each with embedding noise, one object
+/// dropped (with its relations) and a location moved by up to ~50 m.
+fn synthetic(data: &Data, n: usize, seed: u64) -> Vec<IndexedPlace> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|i| {
+            let src = i % data.db_graphs.len();
+            let mut graph = data.db_graphs[src].clone();
+            let mut embedding = data.db_embeddings[src].clone();
+            if i >= data.db_graphs.len() {
+                if graph.nodes.len() > 2 {
+                    let drop = rng.random_range(0..graph.nodes.len());
+                    let id = graph.nodes.remove(drop).id;
+                    graph.edges.retain(|e| e.source != id && e.target != id);
+                }
+                for x in &mut embedding {
+                    *x += rng.random_range(-0.01f32..0.01);
+                }
+                let norm = embedding.iter().map(|x| x * x).sum::<f32>().sqrt();
+                embedding.iter_mut().for_each(|x| *x /= norm);
+            }
+            let base = data.db_locations[src];
+            IndexedPlace::new(
+                PlaceMeta {
+                    id: i as i64,
+                    key: format!("synthetic-{i}"),
+                    traversal: "synthetic".into(),
+                    location: Location {
+                        lat: base.lat + rng.random_range(-4e-4..4e-4),
+                        lon: base.lon + rng.random_range(-4e-4..4e-4),
+                    },
+                },
+                &graph,
+                embedding,
+                true,
+            )
+        })
+        .collect()
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn bench(c: &mut Criterion) {
+    let Some(data) = load() else {
+        return;
+    };
+    let sizes: Vec<usize> = std::env::var("T2G_BENCH_SIZES")
+        .ok()
+        .map(|s| s.split(',').filter_map(|x| x.trim().parse().ok()).collect())
+        .unwrap_or_else(|| vec![10_000, 100_000]);
+    let config = Config::default().search;
+    for &n in &sizes {
+        let started = std::time::Instant::now();
+        let engine = Engine::build(config.clone(), 1024, true, synthetic(&data, n, 1))
+            .expect("engine");
+        let build_s = started.elapsed().as_secs_f64();
+        let f = SearchFilter::default();
+        let mut identical = 0;
+        let mut scored = Vec::new();
+        let mut fast_ms = Vec::new();
+        let mut exact_ms = Vec::new();
+        for q in &data.queries {
+            let t = std::time::Instant::now();
+            let (exact, _) = engine.search(q, 10, SearchMode::Exact, &f).expect("exact");
+            exact_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            let t = std::time::Instant::now();
+            let (fast, s) = engine.search(q, 10, SearchMode::Fast, &f).expect("fast");
+            fast_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            scored.push(s.scored as f64);
+            if exact.iter().map(|h| h.meta.id).eq(fast.iter().map(|h| h.meta.id)) {
+                identical += 1;
+            }
+        }
+        let stats = engine.stats();
+        eprintln!(
+            "search bench: {n} places, build {build_s:.1} s, {} B/place; fast vs exact top-10 \
+             identical for {identical}/{} queries ({:.1}%); median places scored in fast mode \
+             {:.0}; single-pass medians fast {:.3} ms, exact {:.3} ms",
+            stats.bytes_per_place,
+            data.queries.len(),
+            100.0 * identical as f64 / data.queries.len() as f64,
+            median(scored),
+            median(fast_ms),
+            median(exact_ms),
+        );
+        let mut group = c.benchmark_group(format!("search-{n}"));
+        group.sample_size(30);
+        for (name, mode) in [("fast top-20", SearchMode::Fast), ("exact top-20", SearchMode::Exact)] {
+            group.bench_with_input(BenchmarkId::new(name, n), &mode, |b, &mode| {
+                let mut i = 0;
+                b.iter(|| {
+                    i = (i + 1) % data.queries.len();
+                    black_box(engine.search(&data.queries[i], 20, mode, &f).expect("search"))
+                });
+            });
+        }
+        group.finish();
+    }
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

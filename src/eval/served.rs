@@ -1,0 +1,91 @@
+//! Rankings exactly as `t2g serve` computes them: the ranking engine with the shipped search
+//! configuration, over a database split and its queries.
+
+use std::time::Instant;
+
+use crate::config::Config;
+use crate::eval::dataset::Side;
+use crate::graph::stats::stats;
+use crate::search::alpha::AlphaStrategy;
+use crate::search::{Engine, EngineQuery, IndexedPlace, PlaceMeta, SearchFilter, SearchMode};
+
+/// Rankings (database indices, best first) and per-query search times.
+#[derive(Debug, Clone)]
+pub struct EngineRun {
+    pub rankings: Vec<Vec<usize>>,
+    pub search_ms: Vec<f64>,
+    /// Places scored exactly per query.
+    pub scored: Vec<usize>,
+}
+
+/// Builds the engine over `database` (with its GAT embeddings) as the service does.
+pub fn build_engine(
+    config: &Config,
+    database: &Side,
+    embeddings: &[Vec<f32>],
+) -> anyhow::Result<Engine> {
+    let dim = embeddings.first().map_or(0, Vec::len);
+    let labelled = config.kernel.labelled;
+    let places = database
+        .graphs
+        .iter()
+        .zip(embeddings)
+        .zip(&database.records)
+        .enumerate()
+        .map(|(i, ((g, e), r))| {
+            IndexedPlace::new(
+                PlaceMeta {
+                    id: i as i64,
+                    key: r.key.clone(),
+                    traversal: r.traversal.clone().unwrap_or_default(),
+                    location: r.location,
+                },
+                g,
+                e.clone(),
+                labelled,
+            )
+        })
+        .collect();
+    Ok(Engine::build(config.search.clone(), dim, labelled, places)?)
+}
+
+/// Top-`k` rankings of every query with `strategy` choosing α per query.
+pub fn run_queries(
+    engine: &Engine,
+    config: &Config,
+    queries: &Side,
+    embeddings: &[Vec<f32>],
+    strategy: &AlphaStrategy,
+    k: usize,
+    mode: SearchMode,
+) -> anyhow::Result<EngineRun> {
+    let mut run = EngineRun {
+        rankings: Vec::with_capacity(queries.graphs.len()),
+        search_ms: Vec::with_capacity(queries.graphs.len()),
+        scored: Vec::with_capacity(queries.graphs.len()),
+    };
+    for (g, e) in queries.graphs.iter().zip(embeddings) {
+        let alpha = strategy.choose(&stats(g)).alpha;
+        let started = Instant::now();
+        let query = EngineQuery::new(g, e.clone(), alpha, config.kernel.labelled);
+        let (hits, s) = engine.search(&query, k, mode, &SearchFilter::default())?;
+        run.search_ms.push(started.elapsed().as_secs_f64() * 1e3);
+        run.scored.push(s.scored);
+        run.rankings
+            .push(hits.iter().map(|h| h.meta.id as usize).collect());
+    }
+    Ok(run)
+}
+
+/// Share of queries (percent) whose first `k` results are identical in `a` and `b`.
+pub fn agreement(a: &[Vec<usize>], b: &[Vec<usize>], k: usize) -> f64 {
+    if a.is_empty() {
+        return 100.0;
+    }
+    let same = a
+        .iter()
+        .zip(b)
+        .filter(|(x, y)| x.iter().take(k).eq(y.iter().take(k)))
+        .count();
+    100.0 * same as f64 / a.len() as f64
+}
