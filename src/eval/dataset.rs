@@ -33,19 +33,7 @@ impl Side {
 
     /// The raw descriptions of each place, concatenated (what the TF-IDF baseline reads).
     pub fn raw_texts(&self) -> Vec<String> {
-        self.records
-            .iter()
-            .map(|r| {
-                r.frames
-                    .iter()
-                    .filter_map(|f| match f {
-                        FrameInput::Description { description, .. } => Some(description.as_str()),
-                        FrameInput::Graph { .. } => None,
-                    })
-                    .collect::<Vec<_>>()
-                    .join(" ")
-            })
-            .collect()
+        self.records.iter().map(raw_text).collect()
     }
 
     /// The same places seen through only some of their frames (partial observation).
@@ -73,4 +61,18 @@ impl Side {
             .collect();
         Self::from_records(records, builder)
     }
+}
+
+/// The raw descriptions of one place's frames, joined by spaces (frames given as graphs have
+/// no text and are skipped).
+pub fn raw_text(record: &PlaceRecord) -> String {
+    record
+        .frames
+        .iter()
+        .filter_map(|f| match f {
+            FrameInput::Description { description, .. } => Some(description.as_str()),
+            FrameInput::Graph { .. } => None,
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
 }

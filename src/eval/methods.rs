@@ -2,22 +2,37 @@
 
 use crate::eval::dataset::Side;
 use crate::graph::SceneGraph;
-use crate::graph::tfidf::{TfidfModel, TfidfOptions, cosine};
+use crate::graph::tfidf::{SparseVec, TfidfModel, TfidfOptions, cosine};
 use crate::kernel::SpFeatureMap;
 
 /// Scores, `[query][database place]`.
 pub type ScoreMatrix = Vec<Vec<f64>>;
 
+/// A TF-IDF vectoriser fitted on the database documents, with their rows: the per-query
+/// side of the baseline kept apart from the fit so that query time can be measured alone.
+#[derive(Debug, Clone)]
+pub struct TfidfIndex {
+    model: TfidfModel,
+    database: Vec<SparseVec>,
+}
+
+impl TfidfIndex {
+    pub fn fit<S: AsRef<str>>(database: &[S], options: TfidfOptions) -> Self {
+        let (model, database) = TfidfModel::fit_transform(database, options);
+        Self { model, database }
+    }
+
+    /// Cosine of `query` (transformed with the database vocabulary) to every database document.
+    pub fn score(&self, query: &str) -> Vec<f64> {
+        let qv = self.model.transform(query);
+        self.database.iter().map(|d| cosine(&qv, d)).collect()
+    }
+}
+
 /// TF-IDF fitted on the database documents, queries transformed with that vocabulary.
 pub fn tfidf_scores(database: &[String], queries: &[String], options: TfidfOptions) -> ScoreMatrix {
-    let (model, db) = TfidfModel::fit_transform(database, options);
-    queries
-        .iter()
-        .map(|q| {
-            let qv = model.transform(q);
-            db.iter().map(|d| cosine(&qv, d)).collect()
-        })
-        .collect()
+    let index = TfidfIndex::fit(database, options);
+    queries.iter().map(|q| index.score(q)).collect()
 }
 
 /// The baseline of the data README: TF-IDF over the raw concatenated descriptions.
@@ -41,47 +56,68 @@ pub fn graph_tfidf(database: &Side, queries: &Side, options: TfidfOptions) -> Sc
     tfidf_scores(&db, &q, options)
 }
 
+/// The shortest-path feature maps of the database graphs, computed once.
+#[derive(Debug, Clone)]
+pub struct SpIndex {
+    database: Vec<SpFeatureMap>,
+    labelled: bool,
+}
+
+impl SpIndex {
+    pub fn new(database: &[SceneGraph], labelled: bool) -> Self {
+        Self {
+            database: database
+                .iter()
+                .map(|g| SpFeatureMap::from_scene_graph(g, labelled))
+                .collect(),
+            labelled,
+        }
+    }
+
+    /// The normalised shortest-path kernel of `query` with every database graph.
+    pub fn score(&self, query: &SceneGraph) -> Vec<f64> {
+        let q = SpFeatureMap::from_scene_graph(query, self.labelled);
+        crate::kernel::sp_kernel_batch(&q, &self.database)
+    }
+}
+
 /// The normalised shortest-path kernel between place graphs.
 pub fn sp_kernel(database: &Side, queries: &Side, labelled: bool) -> ScoreMatrix {
-    let db: Vec<SpFeatureMap> = database
-        .graphs
-        .iter()
-        .map(|g| SpFeatureMap::from_scene_graph(g, labelled))
-        .collect();
-    queries
-        .graphs
-        .iter()
-        .map(|g| crate::kernel::sp_kernel_batch(&SpFeatureMap::from_scene_graph(g, labelled), &db))
-        .collect()
+    let index = SpIndex::new(&database.graphs, labelled);
+    queries.graphs.iter().map(|g| index.score(g)).collect()
 }
 
 /// `alpha·a + (1−alpha)·b`, element-wise.
 pub fn blend(a: &ScoreMatrix, b: &ScoreMatrix, alpha: f64) -> ScoreMatrix {
     a.iter()
         .zip(b)
-        .map(|(ra, rb)| {
-            ra.iter()
-                .zip(rb)
-                .map(|(x, y)| alpha * x + (1.0 - alpha) * y)
-                .collect()
-        })
+        .map(|(ra, rb)| blend_row(ra, rb, alpha))
+        .collect()
+}
+
+/// One query's row of [`blend`].
+pub fn blend_row(a: &[f64], b: &[f64], alpha: f64) -> Vec<f64> {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| alpha * x + (1.0 - alpha) * y)
         .collect()
 }
 
 /// Cosine scores of L2-normalised embeddings (dot products).
 pub fn embedding_scores(database: &[Vec<f32>], queries: &[Vec<f32>]) -> ScoreMatrix {
-    queries
+    queries.iter().map(|q| embedding_row(database, q)).collect()
+}
+
+/// One query's row of [`embedding_scores`].
+pub fn embedding_row(database: &[Vec<f32>], query: &[f32]) -> Vec<f64> {
+    database
         .iter()
-        .map(|q| {
-            database
+        .map(|d| {
+            query
                 .iter()
-                .map(|d| {
-                    q.iter()
-                        .zip(d)
-                        .map(|(a, b)| f64::from(*a) * f64::from(*b))
-                        .sum()
-                })
-                .collect()
+                .zip(d)
+                .map(|(a, b)| f64::from(*a) * f64::from(*b))
+                .sum()
         })
         .collect()
 }
@@ -117,11 +153,6 @@ pub fn blend_per_query(a: &ScoreMatrix, b: &ScoreMatrix, alphas: &[f64]) -> Scor
     a.iter()
         .zip(b)
         .zip(alphas)
-        .map(|((ra, rb), alpha)| {
-            ra.iter()
-                .zip(rb)
-                .map(|(x, y)| alpha * x + (1.0 - alpha) * y)
-                .collect()
-        })
+        .map(|((ra, rb), alpha)| blend_row(ra, rb, *alpha))
         .collect()
 }
