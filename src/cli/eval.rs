@@ -1,6 +1,7 @@
 //! `t2g eval`: Recall@K of every retrieval method on a database/query split, with per-query
 //! timings and, on request, a Markdown report with figures.
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::Context;
@@ -14,7 +15,8 @@ use crate::eval::methods::{
     ScoreMatrix, blend, blend_per_query, embedding_scores, graph_tfidf, mean_phrase_embeddings,
     raw_tfidf, sp_kernel,
 };
-use crate::eval::output::{GraphStatsReport, Output, Row, RowKind, SideStats};
+use crate::eval::output::{GraphStatsReport, Output, Row, RowKind, ServedSummary, SideStats};
+use crate::eval::served::{agreement, build_engine, run_queries};
 use crate::eval::recall::{GroundTruth, recall_at_k, top_k};
 use crate::eval::report::{prepare_dir, write_report};
 use crate::eval::timing::{
@@ -23,6 +25,7 @@ use crate::eval::timing::{
 use crate::graph::stats::{GraphStats, stats};
 use crate::graph::tfidf::TfidfOptions;
 use crate::place::PlaceBuilder;
+use crate::search::SearchMode;
 use crate::search::alpha::AlphaStrategy;
 use crate::train::embed_all;
 
@@ -68,9 +71,9 @@ pub struct EvalArgs {
         default_values_t = [StrategyName::Constant, StrategyName::Threshold, StrategyName::Logistic]
     )]
     alpha_strategy: Vec<StrategyName>,
-    /// Score every database place exactly. This is the only search mode today, so the flag
-    /// changes no figure; it is recorded in the output (`"exhaustive"`) so runs stay
-    /// comparable once an approximate search is wired in.
+    /// Score every database place exactly in the "default" (as served) rows, instead of the
+    /// configured search.mode (fast: HNSW candidates + bound-checked exact rescoring). The
+    /// other rows always score every place.
     #[arg(long)]
     exhaustive: bool,
     /// GAT checkpoint directory.
@@ -249,6 +252,69 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
     );
     let reversed_identical = fused(&queries.reversed(&builder)?)? == full;
 
+    // As served: the ranking engine with the shipped search configuration. "default" is the
+    // configured α strategy in the configured mode (fast unless --exhaustive).
+    let gat_q = embed_all(&model, &queries.graphs, &features)?;
+    let engine = build_engine(config, &database, &gat_db)?;
+    let mode = if args.exhaustive {
+        SearchMode::Exact
+    } else {
+        config.search.mode
+    };
+    let default_strategy = AlphaStrategy::from_config(&config.search.alpha.strategy, &config.search.alpha)?;
+    let served = run_queries(&engine, config, &queries, &gat_q, &default_strategy, max_k, mode)?;
+    let exact = run_queries(
+        &engine,
+        config,
+        &queries,
+        &gat_q,
+        &default_strategy,
+        max_k,
+        SearchMode::Exact,
+    )?;
+    let served_recall = |rankings: &[Vec<usize>]| -> BTreeMap<String, f64> {
+        recall_at_k(rankings, &truth, &args.k)
+            .recall
+            .iter()
+            .map(|(k, v)| (k.to_string(), *v))
+            .collect()
+    };
+    let mut served_rows = vec![Row {
+        name: "default".into(),
+        alpha_strategy: default_strategy.name().into(),
+        kind: RowKind::Served,
+        alpha: None,
+        recall: served_recall(&served.rankings),
+    }];
+    for strategy in &strategies {
+        let run = run_queries(&engine, config, &queries, &gat_q, strategy, max_k, mode)?;
+        served_rows.push(Row {
+            name: format!("served {}", strategy.name()),
+            alpha_strategy: strategy.name().into(),
+            kind: RowKind::Served,
+            alpha: None,
+            recall: served_recall(&run.rankings),
+        });
+    }
+    let median = |v: &[f64]| -> f64 {
+        let mut v = v.to_vec();
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(0.0)
+    };
+    let served_summary = ServedSummary {
+        mode: match mode {
+            SearchMode::Fast => "fast".into(),
+            SearchMode::Exact => "exact".into(),
+        },
+        lexical_weight: config.search.lexical_weight,
+        default_strategy: default_strategy.name().into(),
+        fast_exact_top10_identical_percent: agreement(&served.rankings, &exact.rankings, 10),
+        search_ms_median: median(&served.search_ms),
+        scored_median: median(&served.scored.iter().map(|&s| s as f64).collect::<Vec<_>>()),
+    };
+    served_rows.append(&mut rows);
+    let rows = served_rows;
+
     // Latency, one query at a time. A phrase cache of its own, empty at the start, so query
     // phrases are not served from the batch passes above.
     let timing_features = EncoderFeatures(CachedEncoder::new(features.0.inner(), 1_000_000));
@@ -276,7 +342,7 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
         radius_m: args.radius_m,
         ks: args.k.clone(),
         exhaustive: args.exhaustive,
-        search_mode: "exhaustive".to_string(),
+        search_mode: served_summary.mode.clone(),
         alpha_strategies: strategies.iter().map(|s| s.name().to_string()).collect(),
         frame_reversal_identical: reversed_identical,
         frame_reversal_method: best,
@@ -287,6 +353,7 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
             queries: SideStats::from_stats(&query_stats),
         },
         command_line: std::env::args().collect(),
+        served: Some(served_summary),
     };
     print_table(&out);
     println!(

@@ -24,10 +24,14 @@ pub enum RowKind {
     Lexical,
     /// The best fused configuration on queries seen through fewer frames.
     Partial,
+    /// Through the ranking engine with the shipped search configuration, as `t2g serve`
+    /// answers (the row named "default" uses the configured α strategy).
+    Served,
 }
 
 impl RowKind {
-    pub const ALL: [RowKind; 5] = [
+    pub const ALL: [RowKind; 6] = [
+        RowKind::Served,
         RowKind::Baseline,
         RowKind::Strategy,
         RowKind::AlphaGrid,
@@ -43,6 +47,7 @@ impl RowKind {
             RowKind::AlphaGrid => "α grid (GAT + shortest-path kernel, constant α)",
             RowKind::Lexical => "Fusion with lexical evidence",
             RowKind::Partial => "Partial observation (best fused configuration)",
+            RowKind::Served => "As served (ranking engine, shipped configuration)",
         }
     }
 }
@@ -173,6 +178,25 @@ pub struct Output {
     pub graph_stats: GraphStatsReport,
     /// The command line of the run (program name first).
     pub command_line: Vec<String>,
+    /// How the "default" row (what `t2g serve` returns) was searched.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub served: Option<ServedSummary>,
+}
+
+/// The ranking engine's run over the split with the shipped configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ServedSummary {
+    /// "fast" (HNSW candidates + bound-checked rescoring) or "exact" (`--exhaustive`).
+    pub mode: String,
+    /// λ of `α·[(1−λ)·semantic + λ·lexical] + (1−α)·structural`.
+    pub lexical_weight: f64,
+    pub default_strategy: String,
+    /// Queries whose fast top-10 is identical to the exact top-10 (percent).
+    pub fast_exact_top10_identical_percent: f64,
+    /// Median per-query search time of the engine in the mode above (after encoding).
+    pub search_ms_median: f64,
+    /// Median number of places scored exactly per query.
+    pub scored_median: f64,
 }
 
 impl Output {

@@ -198,6 +198,21 @@ pub fn render_markdown(out: &Output) -> String {
         }
     }
 
+    if let Some(s) = &out.served {
+        let _ = writeln!(
+            md,
+            "The \"default\" row is what `t2g serve` returns: {} search, α strategy `{}`, \
+             lexical weight λ = {}. Fast and exact top-10 identical for {:.1}% of queries; \
+             median search {:.3} ms over a median of {:.0} places scored exactly.\n",
+            s.mode,
+            cell(&s.default_strategy),
+            s.lexical_weight,
+            s.fast_exact_top10_identical_percent,
+            s.search_ms_median,
+            s.scored_median
+        );
+    }
+
     let _ = writeln!(md, "## Frame reversal\n");
     let _ = writeln!(
         md,
@@ -381,6 +396,7 @@ mod tests {
                 "--report".into(),
                 "out dir".into(),
             ],
+            served: None,
         }
     }
 
