@@ -9,5 +9,6 @@ pub mod kernel;
 pub mod parse;
 pub mod place;
 pub mod search;
+pub mod store;
 pub mod train;
 pub mod traversal;

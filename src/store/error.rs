@@ -1,0 +1,51 @@
+//! The one error type of the store, so the HTTP layer can map each kind to a status code.
+
+use std::path::PathBuf;
+
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+pub enum StoreError {
+    #[error("database error: {0}")]
+    Sqlx(#[from] sqlx::Error),
+    #[error("database migration failed: {0}")]
+    Migrate(#[from] sqlx::migrate::MigrateError),
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// Stored bytes that cannot be what we wrote (bad vector length, invalid JSON, unknown
+    /// enum text): the file was edited or damaged outside the store.
+    #[error("corrupt stored data: {what}")]
+    Corrupt { what: String },
+    #[error("{what} not found")]
+    NotFound { what: String },
+    /// A caller's argument the store refuses (bad coordinate, empty key, limit 0…).
+    #[error("invalid argument: {0}")]
+    Invalid(String),
+    /// A row with this identity already exists (e.g. a reused query id).
+    #[error("{what} already exists")]
+    Conflict { what: String },
+}
+
+impl StoreError {
+    pub(crate) fn not_found(what: impl Into<String>) -> Self {
+        StoreError::NotFound { what: what.into() }
+    }
+
+    pub(crate) fn corrupt(what: impl Into<String>) -> Self {
+        StoreError::Corrupt { what: what.into() }
+    }
+
+    /// Maps a unique-constraint violation to [`StoreError::Conflict`], anything else as is.
+    pub(crate) fn conflict_or(err: sqlx::Error, what: impl FnOnce() -> String) -> Self {
+        match &err {
+            sqlx::Error::Database(db) if db.is_unique_violation() => {
+                StoreError::Conflict { what: what() }
+            }
+            _ => StoreError::Sqlx(err),
+        }
+    }
+}

@@ -1,0 +1,118 @@
+//! Answered queries and their matches, kept so `GET /matches/{id}` can explain a result
+//! after the fact (even when the place has since been deleted).
+
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use super::{Store, StoreError, json_text, now_ms, parse_json};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NewQuery {
+    pub id: String,
+    pub request_json: Value,
+    pub query_graph: Value,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct NewMatch {
+    pub id: String,
+    pub place_id: i64,
+    /// 1-based rank in the query's result list.
+    pub rank: i64,
+    pub explanation: Value,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StoredMatch {
+    pub id: String,
+    pub query_id: String,
+    pub place_id: i64,
+    pub rank: i64,
+    pub explanation: Value,
+    /// The graph of the query this match answered.
+    pub query_graph: Value,
+    pub created_at: i64,
+}
+
+impl Store {
+    /// Stores a query and its matches in one transaction. A reused query or match id is a
+    /// [`StoreError::Conflict`] and stores nothing.
+    pub async fn put_query_matches(
+        &self,
+        query: &NewQuery,
+        matches: &[NewMatch],
+    ) -> Result<(), StoreError> {
+        let now = now_ms();
+        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
+        sqlx::query(
+            "INSERT INTO queries (id, created_at, request_json, query_graph_json) \
+             VALUES (?, ?, ?, ?)",
+        )
+        .bind(&query.id)
+        .bind(now)
+        .bind(json_text(&query.request_json))
+        .bind(json_text(&query.query_graph))
+        .execute(&mut *tx)
+        .await
+        .map_err(|e| StoreError::conflict_or(e, || format!("query {}", query.id)))?;
+        for m in matches {
+            sqlx::query(
+                "INSERT INTO matches (id, query_id, place_id, rank, explanation_json, created_at) \
+                 VALUES (?, ?, ?, ?, ?, ?)",
+            )
+            .bind(&m.id)
+            .bind(&query.id)
+            .bind(m.place_id)
+            .bind(m.rank)
+            .bind(json_text(&m.explanation))
+            .bind(now)
+            .execute(&mut *tx)
+            .await
+            .map_err(|e| StoreError::conflict_or(e, || format!("match {}", m.id)))?;
+        }
+        tx.commit().await?;
+        Ok(())
+    }
+
+    pub async fn get_match(&self, match_id: &str) -> Result<Option<StoredMatch>, StoreError> {
+        let row: Option<(String, String, i64, i64, String, String, i64)> = sqlx::query_as(
+            "SELECT m.id, m.query_id, m.place_id, m.rank, m.explanation_json, \
+             q.query_graph_json, m.created_at \
+             FROM matches m JOIN queries q ON q.id = m.query_id WHERE m.id = ?",
+        )
+        .bind(match_id)
+        .fetch_optional(&self.reader)
+        .await?;
+        let Some((id, query_id, place_id, rank, explanation, query_graph, created_at)) = row else {
+            return Ok(None);
+        };
+        Ok(Some(StoredMatch {
+            explanation: parse_json(&explanation, || format!("match {id} explanation"))?,
+            query_graph: parse_json(&query_graph, || format!("query {query_id} graph"))?,
+            id,
+            query_id,
+            place_id,
+            rank,
+            created_at,
+        }))
+    }
+
+    /// Deletes queries created before `older_than_ms` (unix ms) with their matches; returns
+    /// the number of matches deleted.
+    pub async fn prune_matches(&self, older_than_ms: i64) -> Result<u64, StoreError> {
+        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
+        let (n,): (i64,) = sqlx::query_as(
+            "SELECT COUNT(*) FROM matches m JOIN queries q ON q.id = m.query_id \
+             WHERE q.created_at < ?",
+        )
+        .bind(older_than_ms)
+        .fetch_one(&mut *tx)
+        .await?;
+        sqlx::query("DELETE FROM queries WHERE created_at < ?")
+            .bind(older_than_ms)
+            .execute(&mut *tx)
+            .await?;
+        tx.commit().await?;
+        Ok(u64::try_from(n).unwrap_or(0))
+    }
+}
