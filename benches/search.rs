@@ -18,9 +18,7 @@ use t2g::encode::{CachedEncoder, OnnxPhraseEncoder};
 use t2g::eval::dataset::Side;
 use t2g::graph::SceneGraph;
 use t2g::place::PlaceBuilder;
-use t2g::search::{
-    Engine, EngineQuery, IndexedPlace, PlaceMeta, SearchFilter, SearchMode,
-};
+use t2g::search::{Engine, EngineQuery, IndexedPlace, PlaceMeta, SearchFilter, SearchMode};
 use t2g::traversal::Location;
 
 const DATA: &str = "../shared/data/street360loc";
@@ -117,8 +115,8 @@ fn bench(c: &mut Criterion) {
     let config = Config::default().search;
     for &n in &sizes {
         let started = std::time::Instant::now();
-        let engine = Engine::build(config.clone(), 1024, true, synthetic(&data, n, 1))
-            .expect("engine");
+        let engine =
+            Engine::build(config.clone(), 1024, true, synthetic(&data, n, 1)).expect("engine");
         let build_s = started.elapsed().as_secs_f64();
         let f = SearchFilter::default();
         let mut identical = 0;
@@ -133,7 +131,11 @@ fn bench(c: &mut Criterion) {
             let (fast, s) = engine.search(q, 10, SearchMode::Fast, &f).expect("fast");
             fast_ms.push(t.elapsed().as_secs_f64() * 1e3);
             scored.push(s.scored as f64);
-            if exact.iter().map(|h| h.meta.id).eq(fast.iter().map(|h| h.meta.id)) {
+            if exact
+                .iter()
+                .map(|h| h.meta.id)
+                .eq(fast.iter().map(|h| h.meta.id))
+            {
                 identical += 1;
             }
         }
@@ -151,12 +153,19 @@ fn bench(c: &mut Criterion) {
         );
         let mut group = c.benchmark_group(format!("search-{n}"));
         group.sample_size(30);
-        for (name, mode) in [("fast top-20", SearchMode::Fast), ("exact top-20", SearchMode::Exact)] {
+        for (name, mode) in [
+            ("fast top-20", SearchMode::Fast),
+            ("exact top-20", SearchMode::Exact),
+        ] {
             group.bench_with_input(BenchmarkId::new(name, n), &mode, |b, &mode| {
                 let mut i = 0;
                 b.iter(|| {
                     i = (i + 1) % data.queries.len();
-                    black_box(engine.search(&data.queries[i], 20, mode, &f).expect("search"))
+                    black_box(
+                        engine
+                            .search(&data.queries[i], 20, mode, &f)
+                            .expect("search"),
+                    )
                 });
             });
         }

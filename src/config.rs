@@ -9,10 +9,10 @@ use figment::providers::{Env, Format, Serialized, Toml};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+pub use crate::caption::ChatConfig;
 use crate::graph::merge::MergeOptions;
 use crate::graph::{GraphError, GraphLimits, NormalizeOptions, Vocabulary};
 use crate::search::alpha::AlphaStrategy;
-pub use crate::caption::ChatConfig;
 pub use crate::search::config::SearchConfig;
 pub use crate::service::config::{
     AuthConfig, LimitsConfig, ModelsConfig, ParseConfig, RetentionConfig, ServerConfig,
@@ -97,9 +97,7 @@ impl Config {
         // T2G_CONFIG (the file itself) and T2G_LOG (the log filter) are not config keys.
         Self::load_with_env(
             path,
-            Env::prefixed("T2G_")
-                .ignore(&["config", "log"])
-                .split("__"),
+            Env::prefixed("T2G_").ignore(&["config", "log"]).split("__"),
         )
     }
 

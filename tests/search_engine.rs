@@ -174,8 +174,12 @@ fn fast_search_agrees_with_exact_on_the_top_10() {
         qe.iter_mut().for_each(|x| *x /= n);
         let query = EngineQuery::new(&w.graphs[target], qe, 0.9, true);
         let f = SearchFilter::default();
-        let (exact, _) = engine.search(&query, 10, SearchMode::Exact, &f).expect("exact");
-        let (fast, stats) = engine.search(&query, 10, SearchMode::Fast, &f).expect("fast");
+        let (exact, _) = engine
+            .search(&query, 10, SearchMode::Exact, &f)
+            .expect("exact");
+        let (fast, stats) = engine
+            .search(&query, 10, SearchMode::Fast, &f)
+            .expect("fast");
         assert_eq!(stats.mode, "fast");
         scored.push(stats.scored);
         let ids = |h: &[t2g::search::Hit]| h.iter().map(|h| h.meta.id).collect::<Vec<_>>();
@@ -191,10 +195,16 @@ fn fast_search_agrees_with_exact_on_the_top_10() {
             assert_eq!(s.final_score, h.breakdown.final_score);
         }
     }
-    assert!(identical >= 99, "only {identical}/{queries} identical top-10");
+    assert!(
+        identical >= 99,
+        "only {identical}/{queries} identical top-10"
+    );
     scored.sort_unstable();
     let median = scored[scored.len() / 2];
-    assert!(median < 3000 / 2, "fast mode scored a median of {median} of 3000 places");
+    assert!(
+        median < 3000 / 2,
+        "fast mode scored a median of {median} of 3000 places"
+    );
 }
 
 #[test]
@@ -212,7 +222,11 @@ fn upsert_replaces_remove_hides_and_compact_keeps_rankings() {
             .map(|h| h.meta.id)
             .collect::<Vec<_>>()
     };
-    assert_eq!(top(&engine)[0], 11, "the place with the query's own embedding wins");
+    assert_eq!(
+        top(&engine)[0],
+        11,
+        "the place with the query's own embedding wins"
+    );
 
     // Replace place 11 with a very different embedding: it falls out of first place.
     let mut replaced = places(&w).swap_remove(10);
@@ -230,7 +244,13 @@ fn upsert_replaces_remove_hides_and_compact_keeps_rankings() {
     assert!(!before.contains(&12));
     let scores_before: Vec<f64> = before
         .iter()
-        .map(|&id| engine.score_place(&query, id).expect("id").expect("s").final_score)
+        .map(|&id| {
+            engine
+                .score_place(&query, id)
+                .expect("id")
+                .expect("s")
+                .final_score
+        })
         .collect();
     engine.compact();
     assert_eq!(engine.stats().tombstones, 0);
@@ -238,7 +258,13 @@ fn upsert_replaces_remove_hides_and_compact_keeps_rankings() {
     assert_eq!(top(&engine), before);
     let scores_after: Vec<f64> = before
         .iter()
-        .map(|&id| engine.score_place(&query, id).expect("id").expect("s").final_score)
+        .map(|&id| {
+            engine
+                .score_place(&query, id)
+                .expect("id")
+                .expect("s")
+                .final_score
+        })
         .collect();
     assert_eq!(scores_before, scores_after);
 }
@@ -295,7 +321,10 @@ fn filters_and_geographic_prior() {
         assert_eq!(h.score, h.breakdown.final_score + g.part);
         assert!((g.prior - (-0.5 * (g.distance_m / 30.0).powi(2)).exp()).abs() < 1e-12);
     }
-    assert_eq!(hits[0].meta.id, 301, "the prior pulls the place at the position to the top");
+    assert_eq!(
+        hits[0].meta.id, 301,
+        "the prior pulls the place at the position to the top"
+    );
 }
 
 #[test]

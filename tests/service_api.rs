@@ -155,7 +155,10 @@ async fn frames_queries_upserts_geo_prior_and_restart() {
         .collect();
     let mut sorted = keys.clone();
     sorted.sort_unstable();
-    assert_eq!(sorted, ["small-3", "small-4", "small-5", "small-6", "small-7"]);
+    assert_eq!(
+        sorted,
+        ["small-3", "small-4", "small-5", "small-6", "small-7"]
+    );
     assert!(!keys.contains(&"small-9"));
 
     // POST /places: insert, unchanged, updated; GET and DELETE.
@@ -172,21 +175,33 @@ async fn frames_queries_upserts_geo_prior_and_restart() {
         .iter()
         .map(|n| n["label"].as_str().unwrap())
         .collect();
-    assert!(labels.contains(&"hydrant") || labels.contains(&"fire hydrant"), "{labels:?}");
+    assert!(
+        labels.contains(&"hydrant") || labels.contains(&"fire hydrant"),
+        "{labels:?}"
+    );
     assert_eq!(created["frames"][0]["parser"], "rules");
     let (status, again) = app.post_json("/places", &place).await;
-    assert_eq!((status, again["outcome"].as_str()), (200, Some("unchanged")));
+    assert_eq!(
+        (status, again["outcome"].as_str()),
+        (200, Some("unchanged"))
+    );
     assert_eq!(again["id"], id);
     let mut changed = place.clone();
     changed["frames"][0]["description"] = json!("A red fire hydrant next to a stone church.");
     let (status, updated) = app.post_json("/places", &changed).await;
-    assert_eq!((status, updated["outcome"].as_str()), (200, Some("updated")));
+    assert_eq!(
+        (status, updated["outcome"].as_str()),
+        (200, Some("updated"))
+    );
     assert_eq!(updated["id"], id);
     let (status, got) = app.get_json(&format!("/places/{id}")).await;
     assert_eq!(status, 200);
     assert_eq!(got["key"], "new-1");
     let (_, out) = app
-        .post_json("/queries", &json!({"text": "a stone church and a red fire hydrant", "k": 1, "traversal": "extra"}))
+        .post_json(
+            "/queries",
+            &json!({"text": "a stone church and a red fire hydrant", "k": 1, "traversal": "extra"}),
+        )
         .await;
     assert_eq!(out["candidates"][0]["place_id"], id, "{out}");
     let r = app
@@ -199,7 +214,10 @@ async fn frames_queries_upserts_geo_prior_and_restart() {
     let (status, _) = app.get_json(&format!("/places/{id}")).await;
     assert_eq!(status, 404);
     let (_, out) = app
-        .post_json("/queries", &json!({"text": "a stone church and a red fire hydrant", "k": 10}))
+        .post_json(
+            "/queries",
+            &json!({"text": "a stone church and a red fire hydrant", "k": 10}),
+        )
         .await;
     assert!(
         out["candidates"]
@@ -212,14 +230,20 @@ async fn frames_queries_upserts_geo_prior_and_restart() {
 
     // Restart on the same data directory: everything is still there.
     let (_, before) = app
-        .post_json("/queries", &json!({"text": "a pizza shop with a neon sign", "k": 3}))
+        .post_json(
+            "/queries",
+            &json!({"text": "a pizza shop with a neon sign", "k": 3}),
+        )
         .await;
     app.stop().await;
     let app = TestApp::spawn(dir.path(), |_| {}).await;
     let (_, page) = app.get_json("/places?limit=100").await;
     assert_eq!(page["places"].as_array().unwrap().len(), 10);
     let (_, after) = app
-        .post_json("/queries", &json!({"text": "a pizza shop with a neon sign", "k": 3}))
+        .post_json(
+            "/queries",
+            &json!({"text": "a pizza shop with a neon sign", "k": 3}),
+        )
         .await;
     let ids = |v: &Value| -> Vec<Value> {
         v["candidates"]
@@ -284,23 +308,37 @@ async fn every_error_is_problem_json_with_the_right_status() {
         (reqwest::Method::PUT, "/queries", json, "{}".into(), 405),
     ];
     for (method, path, ct, body, expected) in cases {
-        let r = send(method.clone(), path, ct, body.clone()).await.expect("send");
+        let r = send(method.clone(), path, ct, body.clone())
+            .await
+            .expect("send");
         let status = r.status().as_u16();
         let problem: Value = r.json().await.unwrap_or(Value::Null);
         assert_eq!(
-            status, expected,
+            status,
+            expected,
             "{method} {path} {} → {problem}",
             &body[..body.len().min(80)]
         );
         assert_eq!(problem["status"], expected, "{problem}");
-        assert!(problem["type"].as_str().unwrap_or("").starts_with("/problems/"));
+        assert!(
+            problem["type"]
+                .as_str()
+                .unwrap_or("")
+                .starts_with("/problems/")
+        );
         assert!(!problem["detail"].as_str().unwrap_or("").is_empty());
     }
     // The image refusal names the setting to change.
     let (_, problem) = app
-        .post_json("/queries", &json!({"frames": [{"image": "/9j/4AAQSkZJRgABAQ=="}]}))
+        .post_json(
+            "/queries",
+            &json!({"frames": [{"image": "/9j/4AAQSkZJRgABAQ=="}]}),
+        )
         .await;
-    assert!(problem["detail"].as_str().unwrap().contains("vlm.base_url"), "{problem}");
+    assert!(
+        problem["detail"].as_str().unwrap().contains("vlm.base_url"),
+        "{problem}"
+    );
     app.stop().await;
 }
 
@@ -382,12 +420,42 @@ async fn api_keys_guard_reads_and_writes() {
     };
     let query = json!({"text": "a red barn"});
     assert_eq!(post(None, "/places", &place).await.unwrap().status(), 401);
-    assert_eq!(post(Some("wrong"), "/places", &place).await.unwrap().status(), 401);
-    assert_eq!(post(Some("reader-secret"), "/places", &place).await.unwrap().status(), 403);
-    assert_eq!(post(Some("admin-secret"), "/places", &place).await.unwrap().status(), 201);
+    assert_eq!(
+        post(Some("wrong"), "/places", &place)
+            .await
+            .unwrap()
+            .status(),
+        401
+    );
+    assert_eq!(
+        post(Some("reader-secret"), "/places", &place)
+            .await
+            .unwrap()
+            .status(),
+        403
+    );
+    assert_eq!(
+        post(Some("admin-secret"), "/places", &place)
+            .await
+            .unwrap()
+            .status(),
+        201
+    );
     assert_eq!(post(None, "/queries", &query).await.unwrap().status(), 401);
-    assert_eq!(post(Some("reader-secret"), "/queries", &query).await.unwrap().status(), 200);
-    assert_eq!(post(Some("admin-secret"), "/queries", &query).await.unwrap().status(), 200);
+    assert_eq!(
+        post(Some("reader-secret"), "/queries", &query)
+            .await
+            .unwrap()
+            .status(),
+        200
+    );
+    assert_eq!(
+        post(Some("admin-secret"), "/queries", &query)
+            .await
+            .unwrap()
+            .status(),
+        200
+    );
     let r = app
         .client
         .get(app.url("/places"))
@@ -407,7 +475,9 @@ async fn api_keys_guard_reads_and_writes() {
 async fn metrics_docs_and_request_ids() {
     let dir = tempfile::tempdir().expect("tmp");
     let app = imported_app(dir.path()).await;
-    let (status, _) = app.post_json("/queries", &json!({"text": "a gas station"})).await;
+    let (status, _) = app
+        .post_json("/queries", &json!({"text": "a gas station"}))
+        .await;
     assert_eq!(status, 200);
     let r = app.client.get(app.url("/healthz")).send().await.unwrap();
     assert!(r.headers().contains_key("x-request-id"));
@@ -432,7 +502,13 @@ async fn metrics_docs_and_request_ids() {
     assert!(text.contains("route=\"/queries\""));
     let docs = app.client.get(app.url("/docs/")).send().await.unwrap();
     assert_eq!(docs.status(), 200);
-    assert!(docs.text().await.unwrap().to_lowercase().contains("swagger"));
+    assert!(
+        docs.text()
+            .await
+            .unwrap()
+            .to_lowercase()
+            .contains("swagger")
+    );
     let (status, spec) = app.get_json("/openapi.json").await;
     assert_eq!(status, 200);
     assert!(spec["paths"]["/queries"].is_object());

@@ -11,7 +11,9 @@ use support::openai_server::{OpenAiServer, Reply};
 
 /// Bytes that sniff as JPEG (the captioner checks the magic number, not the pixels).
 fn jpeg(seed: u8) -> String {
-    let mut bytes = vec![0xFF, 0xD8, 0xFF, 0xE0, 0x00, 0x10, b'J', b'F', b'I', b'F', 0x00];
+    let mut bytes = vec![
+        0xFF, 0xD8, 0xFF, 0xE0, 0x00, 0x10, b'J', b'F', b'I', b'F', 0x00,
+    ];
     bytes.extend(std::iter::repeat_n(seed, 64));
     base64::engine::general_purpose::STANDARD.encode(bytes)
 }
@@ -53,11 +55,17 @@ async fn image_frames_are_captioned_once_and_indexed() {
         .iter()
         .map(|n| n["label"].as_str().unwrap())
         .collect();
-    assert!(labels.contains(&"church") && labels.contains(&"tree"), "{labels:?}");
+    assert!(
+        labels.contains(&"church") && labels.contains(&"tree"),
+        "{labels:?}"
+    );
     // The request carried the image as a data URI of exactly these bytes.
     let sent = &vlm.requests()[0];
     assert_eq!(sent.model(), Some("test-vlm"));
-    assert_eq!(sent.image_urls(), vec![format!("data:image/jpeg;base64,{image}")]);
+    assert_eq!(
+        sent.image_urls(),
+        vec![format!("data:image/jpeg;base64,{image}")]
+    );
 
     // The same image as a fleet query: answered from the caption cache, finds the place.
     let (status, out) = app
@@ -133,7 +141,11 @@ async fn the_llm_parser_builds_graphs_by_configuration() {
         .iter()
         .map(|n| n["label"].as_str().unwrap())
         .collect();
-    assert_eq!(labels.len(), 2, "the LLM's car is transient and dropped: {labels:?}");
+    assert_eq!(
+        labels.len(),
+        2,
+        "the LLM's car is transient and dropped: {labels:?}"
+    );
     assert!(labels.contains(&"lighthouse"));
     let body = &llm.requests()[0];
     assert_eq!(body.response_format()["type"], "json_schema");

@@ -16,9 +16,9 @@ use crate::eval::methods::{
     raw_tfidf, sp_kernel,
 };
 use crate::eval::output::{GraphStatsReport, Output, Row, RowKind, ServedSummary, SideStats};
-use crate::eval::served::{agreement, build_engine, run_queries};
 use crate::eval::recall::{GroundTruth, recall_at_k, top_k};
 use crate::eval::report::{prepare_dir, write_report};
+use crate::eval::served::{agreement, build_engine, run_queries};
 use crate::eval::timing::{
     LEXICAL_SEMANTIC_VS_KERNEL, LEXICAL_WEIGHT, TimingContext, Timings, time_queries,
 };
@@ -261,8 +261,17 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
     } else {
         config.search.mode
     };
-    let default_strategy = AlphaStrategy::from_config(&config.search.alpha.strategy, &config.search.alpha)?;
-    let served = run_queries(&engine, config, &queries, &gat_q, &default_strategy, max_k, mode)?;
+    let default_strategy =
+        AlphaStrategy::from_config(&config.search.alpha.strategy, &config.search.alpha)?;
+    let served = run_queries(
+        &engine,
+        config,
+        &queries,
+        &gat_q,
+        &default_strategy,
+        max_k,
+        mode,
+    )?;
     let exact = run_queries(
         &engine,
         config,

@@ -37,7 +37,9 @@ pub fn run_serve(args: ServeArgs, mut config: Config) -> anyhow::Result<()> {
 fn init_logging(json: bool) {
     let filter = EnvFilter::try_from_env("T2G_LOG")
         .unwrap_or_else(|_| EnvFilter::new("info,sqlx=warn,hnsw_rs=warn,ort=warn"));
-    let builder = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr);
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
     // A second initialisation (tests) is harmless: keep the first subscriber.
     let _ = if json {
         builder.json().try_init()

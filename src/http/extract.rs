@@ -27,11 +27,13 @@ impl From<JsonRejection> for ServiceError {
             JsonRejection::MissingJsonContentType(_) => {
                 Self::UnsupportedMediaType("send the body as Content-Type: application/json".into())
             }
-            JsonRejection::JsonSyntaxError(e) => Self::BadRequest(format!("malformed JSON: {}", e.body_text())),
+            JsonRejection::JsonSyntaxError(e) => {
+                Self::BadRequest(format!("malformed JSON: {}", e.body_text()))
+            }
             JsonRejection::JsonDataError(e) => Self::Invalid(e.body_text()),
-            other if other.status() == StatusCode::PAYLOAD_TOO_LARGE => Self::TooLarge(
-                "request body larger than limits.max_body_bytes".into(),
-            ),
+            other if other.status() == StatusCode::PAYLOAD_TOO_LARGE => {
+                Self::TooLarge("request body larger than limits.max_body_bytes".into())
+            }
             other => Self::BadRequest(other.body_text()),
         }
     }

@@ -32,7 +32,10 @@ pub fn router(service: Arc<Service>) -> Router {
     metrics::install();
     let limits = &service.config.limits;
     let api = Router::new()
-        .route("/places", post(routes::places::upsert).get(routes::places::list))
+        .route(
+            "/places",
+            post(routes::places::upsert).get(routes::places::list),
+        )
         .route(
             "/places/{id}",
             get(routes::places::get).delete(routes::places::delete),

@@ -21,7 +21,9 @@ impl std::str::FromStr for SearchMode {
         match s {
             "exact" => Ok(Self::Exact),
             "fast" => Ok(Self::Fast),
-            other => Err(format!("unknown search mode {other:?}: expected exact or fast")),
+            other => Err(format!(
+                "unknown search mode {other:?}: expected exact or fast"
+            )),
         }
     }
 }

@@ -151,7 +151,12 @@ impl Engine {
         Self::with_capacity(config, dim, labelled, 0)
     }
 
-    pub fn with_capacity(config: SearchConfig, dim: usize, labelled: bool, capacity: usize) -> Self {
+    pub fn with_capacity(
+        config: SearchConfig,
+        dim: usize,
+        labelled: bool,
+        capacity: usize,
+    ) -> Self {
         let dense = DenseIndex::new(dim, config.hnsw.clone(), capacity);
         Self {
             config,
@@ -229,7 +234,8 @@ impl Engine {
             places: self.len(),
             tombstones: self.tombstones,
             dim: self.dim(),
-            bytes_per_place: self.dense.bytes_per_slot() + (sp + meta + self.lexical.bytes()) / live,
+            bytes_per_place: self.dense.bytes_per_slot()
+                + (sp + meta + self.lexical.bytes()) / live,
         }
     }
 
@@ -301,7 +307,10 @@ impl Engine {
         dense.extend(&embeddings);
         self.lexical = self.lexical.compacted(&keep);
         self.metas = keep.iter().map(|&s| self.metas[s].clone()).collect();
-        self.sp = keep.iter().map(|&s| std::mem::take(&mut self.sp[s])).collect();
+        self.sp = keep
+            .iter()
+            .map(|&s| std::mem::take(&mut self.sp[s]))
+            .collect();
         self.live = vec![true; keep.len()];
         self.by_id = self
             .metas
@@ -324,7 +333,11 @@ impl Engine {
     }
 
     /// The exact fused score of `query` against the place with `id`.
-    pub fn score_place(&self, query: &EngineQuery, id: i64) -> Option<Result<ScoreBreakdown, EngineError>> {
+    pub fn score_place(
+        &self,
+        query: &EngineQuery,
+        id: i64,
+    ) -> Option<Result<ScoreBreakdown, EngineError>> {
         let slot = *self.by_id.get(&id)?;
         let lq = self.lexical.query(&query.terms);
         Some(self.breakdown(query, &lq, slot))
@@ -416,7 +429,10 @@ impl Engine {
             let cos_floor = if candidates.len() < limit {
                 -1.0
             } else {
-                candidates.iter().map(|&(_, c)| c).fold(f64::INFINITY, f64::min)
+                candidates
+                    .iter()
+                    .map(|&(_, c)| c)
+                    .fold(f64::INFINITY, f64::min)
             };
             let mut is_candidate = vec![false; self.metas.len()];
             for &(slot, _) in &candidates {
@@ -435,8 +451,8 @@ impl Engine {
                 .map_or(0.0, |g| g.weight);
             let alpha = query.alpha;
             let base = alpha * (1.0 - lambda) * cos_floor.max(-1.0) + (1.0 - alpha) + geo_max;
-            for slot in 0..self.metas.len() {
-                if is_candidate[slot] || !self.live[slot] {
+            for (slot, &candidate) in is_candidate.iter().enumerate() {
+                if candidate || !self.live[slot] {
                     continue;
                 }
                 let lex = lexical.get(slot).copied().unwrap_or(0.0);
@@ -548,6 +564,10 @@ impl TopK {
 
     fn into_sorted(self) -> Vec<Hit> {
         // `into_sorted_vec` is ascending in `Ord`, i.e. best first under the reversed order.
-        self.heap.into_sorted_vec().into_iter().map(|r| r.hit).collect()
+        self.heap
+            .into_sorted_vec()
+            .into_iter()
+            .map(|r| r.hit)
+            .collect()
     }
 }

@@ -56,10 +56,16 @@ impl GeoPrior {
             ));
         }
         if !(self.radius_m.is_finite() && self.radius_m > 0.0) {
-            return Err(format!("geo.radius_m must be positive, got {}", self.radius_m));
+            return Err(format!(
+                "geo.radius_m must be positive, got {}",
+                self.radius_m
+            ));
         }
         if !(self.weight.is_finite() && (0.0..=1.0).contains(&self.weight)) {
-            return Err(format!("geo.weight must be within [0, 1], got {}", self.weight));
+            return Err(format!(
+                "geo.weight must be within [0, 1], got {}",
+                self.weight
+            ));
         }
         Ok(())
     }

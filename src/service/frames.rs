@@ -61,7 +61,9 @@ impl Service {
     ) -> Result<Vec<ResolvedFrame>, ServiceError> {
         let limits = &self.config.limits;
         if frames.is_empty() {
-            return Err(ServiceError::Invalid("frames: at least one frame is needed".into()));
+            return Err(ServiceError::Invalid(
+                "frames: at least one frame is needed".into(),
+            ));
         }
         if frames.len() > limits.max_frames {
             return Err(ServiceError::TooLarge(format!(
@@ -99,9 +101,8 @@ impl Service {
                     captioner: None,
                 });
             } else if let Some(value) = &frame.graph {
-                let graph: SceneGraph = serde_json::from_value(value.clone()).map_err(|e| {
-                    ServiceError::Invalid(format!("frames[{index}].graph: {e}"))
-                })?;
+                let graph: SceneGraph = serde_json::from_value(value.clone())
+                    .map_err(|e| ServiceError::Invalid(format!("frames[{index}].graph: {e}")))?;
                 out.push(ResolvedFrame {
                     input: FrameInput::Graph { id, graph },
                     kind: FrameKind::Graph,

@@ -15,15 +15,14 @@ use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
 use super::Service;
 use super::api::{ImportAccepted, ImportLineError, ImportStatus};
 use super::error::ServiceError;
-use super::places::DEFAULT_TRAVERSAL;
-use crate::graph::SceneGraph;
+use super::places::{BuiltPlace, DEFAULT_TRAVERSAL};
 use crate::store::{FrameKind, Job, JobStatus, NewFrame, NewJob};
-use crate::traversal::{Location, parse_line};
+use crate::traversal::parse_line;
 
 /// Lines processed per transaction.
 const BATCH_LINES: usize = 64;
 /// Per-line errors listed by `GET /imports/{id}`.
-const ERRORS_LISTED: i64 = 100;
+const ERRORS_LISTED: u32 = 100;
 
 #[derive(Default)]
 pub struct ImportRunner {
@@ -101,11 +100,15 @@ impl Service {
                 if let Some(&b) = chunk.last() {
                     last = b;
                 }
-                file.write_all(&chunk).await.map_err(ServiceError::internal)?;
+                file.write_all(&chunk)
+                    .await
+                    .map_err(ServiceError::internal)?;
             }
             if last != b'\n' {
                 lines += 1;
-                file.write_all(b"\n").await.map_err(ServiceError::internal)?;
+                file.write_all(b"\n")
+                    .await
+                    .map_err(ServiceError::internal)?;
             }
             file.sync_all().await.map_err(ServiceError::internal)?;
             Ok(())
@@ -170,9 +173,9 @@ impl Service {
             .await?;
         let span = tracing::info_span!("import", job = %id);
         let _enter = span.enter();
-        let file = tokio::fs::File::open(&job.source_path)
-            .await
-            .map_err(|e| ServiceError::Internal(format!("spooled upload {}: {e}", job.source_path)))?;
+        let file = tokio::fs::File::open(&job.source_path).await.map_err(|e| {
+            ServiceError::Internal(format!("spooled upload {}: {e}", job.source_path))
+        })?;
         let mut reader = BufReader::new(file).lines();
         let skip = job.next_line.max(0) as usize;
         let mut line_no = 0usize;
@@ -226,10 +229,9 @@ impl Service {
             .clone()
             .unwrap_or_else(|| DEFAULT_TRAVERSAL.to_owned());
         // Parse and merge on the CPU pool; each line fails on its own.
-        type Built = (usize, String, String, Location, SceneGraph, Vec<NewFrame>);
         let (built, mut errors) = self
             .cpu(move |s| {
-                let mut built: Vec<Built> = Vec::new();
+                let mut built: Vec<(usize, BuiltPlace)> = Vec::new();
                 let mut errors: Vec<(usize, String)> = Vec::new();
                 for (line, text) in lines {
                     if text.trim().is_empty() {
@@ -252,14 +254,7 @@ impl Service {
             .await?;
         let lines_of: Vec<usize> = built.iter().map(|b| b.0).collect();
         let prepared = self
-            .embed_places(
-                built
-                    .into_iter()
-                    .map(|(_, traversal, key, location, graph, frames)| {
-                        (traversal, key, location, graph, frames)
-                    })
-                    .collect(),
-            )
+            .embed_places(built.into_iter().map(|(_, b)| b).collect())
             .await?;
         let rows: Vec<(usize, crate::store::NewPlace)> = lines_of
             .iter()
@@ -286,7 +281,7 @@ impl Service {
         line: usize,
         text: &str,
         default_traversal: &str,
-    ) -> Result<(usize, String, String, Location, SceneGraph, Vec<NewFrame>), String> {
+    ) -> Result<(usize, BuiltPlace), String> {
         let record = parse_line(line, text).map_err(|e| e.to_string())?;
         let traversal = record
             .traversal
@@ -301,13 +296,19 @@ impl Service {
                 self.config.limits.max_frames
             ));
         }
-        let graph = self.builder.build(&record.frames).map_err(|e| e.to_string())?;
+        let graph = self
+            .builder
+            .build(&record.frames)
+            .map_err(|e| e.to_string())?;
         if graph.nodes.is_empty() {
             return Err("no static object was recognised in the frames".into());
         }
         let mut frames = Vec::with_capacity(record.frames.len());
         for (index, f) in record.frames.iter().enumerate() {
-            let g = self.builder.frame_graph(index, f).map_err(|e| e.to_string())?;
+            let g = self
+                .builder
+                .frame_graph(index, f)
+                .map_err(|e| e.to_string())?;
             let (kind, description, parser) = match f {
                 crate::place::FrameInput::Description { description, .. } => {
                     (FrameKind::Description, Some(description.clone()), "rules")
@@ -323,7 +324,16 @@ impl Service {
                 parser: parser.to_owned(),
             });
         }
-        Ok((line, traversal, record.key, record.location, graph, frames))
+        Ok((
+            line,
+            BuiltPlace {
+                traversal,
+                key: record.key,
+                location: record.location,
+                graph,
+                frames,
+            },
+        ))
     }
 
     pub async fn import_status(&self, id: &str) -> Result<ImportStatus, ServiceError> {
@@ -331,7 +341,7 @@ impl Service {
             return Err(ServiceError::NotFound(format!("no import {id}")));
         };
         let errors = self.store.job_errors(id, ERRORS_LISTED + 1, 0).await?;
-        let truncated = errors.len() as i64 > ERRORS_LISTED;
+        let truncated = errors.len() > ERRORS_LISTED as usize;
         let processed = (job.done + job.failed) as f64;
         let now = crate::store::now_ms();
         let rate = job.started_at.map(|s| {

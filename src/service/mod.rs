@@ -22,8 +22,8 @@ use tokio::sync::Semaphore;
 
 pub use error::ServiceError;
 
-use crate::caption::client::{ChatClient, ModelRole};
 use crate::caption::captioner::VlmCaptioner;
+use crate::caption::client::{ChatClient, ModelRole};
 use crate::config::Config;
 use crate::parse::llm::LlmParser;
 use crate::place::PlaceBuilder;
@@ -60,12 +60,18 @@ impl Service {
         let captioner = if config.vlm.base_url.trim().is_empty() {
             None
         } else {
-            Some(VlmCaptioner::new(ChatClient::new(ModelRole::Vlm, config.vlm.clone())?))
+            Some(VlmCaptioner::new(ChatClient::new(
+                ModelRole::Vlm,
+                config.vlm.clone(),
+            )?))
         };
         let llm_parser = if config.llm.base_url.trim().is_empty() {
             None
         } else {
-            Some(LlmParser::new(ChatClient::new(ModelRole::Llm, config.llm.clone())?))
+            Some(LlmParser::new(ChatClient::new(
+                ModelRole::Llm,
+                config.llm.clone(),
+            )?))
         };
         if config.parse.backend == config::ParserBackend::Llm && llm_parser.is_none() {
             anyhow::bail!("parse.backend = \"llm\" needs llm.base_url and llm.model");
@@ -121,7 +127,7 @@ impl Service {
         Ok(())
     }
 
-/// Loads models and index (readiness) and prunes expired matches.
+    /// Loads models and index (readiness) and prunes expired matches.
     pub fn start_background(self: &Arc<Self>) {
         let loading = self.clone();
         tokio::spawn(async move {
@@ -135,10 +141,12 @@ impl Service {
         let pruning = self.clone();
         tokio::spawn(async move {
             let retention = pruning.config.retention.clone();
-            let mut every = tokio::time::interval(Duration::from_secs(retention.prune_interval_s.max(1)));
+            let mut every =
+                tokio::time::interval(Duration::from_secs(retention.prune_interval_s.max(1)));
             loop {
                 every.tick().await;
-                let cutoff = crate::store::now_ms() - (retention.matches_hours * 3_600_000.0) as i64;
+                let cutoff =
+                    crate::store::now_ms() - (retention.matches_hours * 3_600_000.0) as i64;
                 match pruning.store.prune_matches(cutoff).await {
                     Ok(0) => {}
                     Ok(n) => tracing::info!(queries = n, "expired matches pruned"),
@@ -154,10 +162,12 @@ impl Service {
     }
 
     pub fn loaded(&self) -> Result<&Loaded, ServiceError> {
-        self.loaded.get().ok_or_else(|| match self.load_error.get() {
-            Some(e) => ServiceError::Unavailable(format!("start-up failed: {e}")),
-            None => ServiceError::NotReady("models and index are loading".into()),
-        })
+        self.loaded
+            .get()
+            .ok_or_else(|| match self.load_error.get() {
+                Some(e) => ServiceError::Unavailable(format!("start-up failed: {e}")),
+                None => ServiceError::NotReady("models and index are loading".into()),
+            })
     }
 
     pub fn is_ready(&self) -> bool {

@@ -15,6 +15,15 @@ use crate::traversal::Location;
 
 pub const DEFAULT_TRAVERSAL: &str = "default";
 
+/// A place's graphs, built from its frames, before embedding.
+pub struct BuiltPlace {
+    pub traversal: String,
+    pub key: String,
+    pub location: Location,
+    pub graph: SceneGraph,
+    pub frames: Vec<NewFrame>,
+}
+
 /// A place built and embedded, ready to be stored and indexed.
 pub struct PreparedPlace {
     pub new: NewPlace,
@@ -63,7 +72,13 @@ impl Service {
         let frames = self.resolve_frames(&input.frames, &mut timings).await?;
         let (graph, stored_frames) = self.build_graphs(&frames).await?;
         let mut prepared = self
-            .embed_places(vec![(traversal, input.key.clone(), input.location, graph, stored_frames)])
+            .embed_places(vec![BuiltPlace {
+                traversal,
+                key: input.key.clone(),
+                location: input.location,
+                graph,
+                frames: stored_frames,
+            }])
             .await?;
         prepared
             .pop()
@@ -73,10 +88,10 @@ impl Service {
     /// Embeds built places in one batch.
     pub async fn embed_places(
         self: &Arc<Self>,
-        places: Vec<(String, String, Location, SceneGraph, Vec<NewFrame>)>,
+        places: Vec<BuiltPlace>,
     ) -> Result<Vec<PreparedPlace>, ServiceError> {
         self.loaded()?;
-        let graphs: Vec<SceneGraph> = places.iter().map(|p| p.3.clone()).collect();
+        let graphs: Vec<SceneGraph> = places.iter().map(|p| p.graph.clone()).collect();
         let started = Instant::now();
         let (embeddings, model_id) = self
             .cpu(move |s| {
@@ -92,18 +107,18 @@ impl Service {
         Ok(places
             .into_iter()
             .zip(embeddings)
-            .map(|((traversal, key, location, graph, frames), e)| PreparedPlace {
+            .map(|(p, e)| PreparedPlace {
                 new: NewPlace {
-                    traversal,
-                    key,
-                    lat: location.lat,
-                    lon: location.lon,
-                    graph: serde_json::to_value(&graph).unwrap_or_default(),
-                    stats: serde_json::to_value(stats(&graph)).unwrap_or_default(),
-                    frames,
+                    traversal: p.traversal,
+                    key: p.key,
+                    lat: p.location.lat,
+                    lon: p.location.lon,
+                    graph: serde_json::to_value(&p.graph).unwrap_or_default(),
+                    stats: serde_json::to_value(stats(&p.graph)).unwrap_or_default(),
+                    frames: p.frames,
                     embedding: Some((model_id.clone(), e)),
                 },
-                graph,
+                graph: p.graph,
             })
             .collect())
     }

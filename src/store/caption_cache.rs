@@ -1,18 +1,10 @@
 //! Cached image captions: a vision-model call is the slowest and costliest step of an image
 //! query, and the same image (by content) with the same model and prompt gives the same text.
 
-use serde::{Deserialize, Serialize};
-
 use super::{Store, StoreError, now_ms};
 
-#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
-pub struct CaptionKey {
-    /// Hex SHA-256 of the image bytes.
-    pub image_sha256: String,
-    pub model: String,
-    /// Hash of the prompt, so a prompt change misses the cache.
-    pub prompt_hash: String,
-}
+/// The captioner's key type: (image sha256, model, prompt hash).
+pub use crate::caption::CaptionKey;
 
 impl Store {
     pub async fn get_caption(&self, key: &CaptionKey) -> Result<Option<String>, StoreError> {

@@ -163,6 +163,30 @@ impl Store {
         }
     }
 
+    /// The merged graphs of `ids` (missing ids are left out), in one query: what a ranking
+    /// needs to explain its hits.
+    pub async fn place_graphs(
+        &self,
+        ids: &[i64],
+    ) -> Result<std::collections::HashMap<i64, serde_json::Value>, StoreError> {
+        let mut out = std::collections::HashMap::with_capacity(ids.len());
+        for chunk in ids.chunks(500) {
+            let placeholders = vec!["?"; chunk.len()].join(",");
+            let sql = format!("SELECT id, graph_json FROM places WHERE id IN ({placeholders})");
+            let mut query = sqlx::query_as::<_, (i64, String)>(&sql);
+            for id in chunk {
+                query = query.bind(id);
+            }
+            for (id, json) in query.fetch_all(&self.reader).await? {
+                let value = serde_json::from_str(&json).map_err(|e| StoreError::Corrupt {
+                    what: format!("graph of place {id}: {e}"),
+                })?;
+                out.insert(id, value);
+            }
+        }
+        Ok(out)
+    }
+
     /// Deletes a place with its frames and embeddings; `false` if there was none.
     pub async fn delete_place(&self, id: i64) -> Result<bool, StoreError> {
         let result = sqlx::query("DELETE FROM places WHERE id = ?")

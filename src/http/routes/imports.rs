@@ -20,7 +20,11 @@ pub struct ImportParams {
     pub traversal: Option<String>,
 }
 
-const NDJSON: [&str; 3] = ["application/x-ndjson", "application/jsonl", "application/x-jsonlines"];
+const NDJSON: [&str; 3] = [
+    "application/x-ndjson",
+    "application/jsonl",
+    "application/x-jsonlines",
+];
 
 /// Upload a traversal (one place per line, streamed); returns the job to poll.
 #[utoipa::path(post, path = "/imports", tag = "imports", params(ImportParams),
@@ -37,7 +41,13 @@ pub async fn create(
     let content_type = headers
         .get(header::CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
-        .map(|v| v.split(';').next().unwrap_or("").trim().to_ascii_lowercase());
+        .map(|v| {
+            v.split(';')
+                .next()
+                .unwrap_or("")
+                .trim()
+                .to_ascii_lowercase()
+        });
     match content_type.as_deref() {
         Some(t) if NDJSON.contains(&t) => {}
         other => {

@@ -72,9 +72,9 @@ pub async fn list(
     let near = match &params.near {
         None => None,
         Some(text) => {
-            let parsed = text
-                .split_once(',')
-                .and_then(|(a, b)| Some((a.trim().parse::<f64>().ok()?, b.trim().parse::<f64>().ok()?)));
+            let parsed = text.split_once(',').and_then(|(a, b)| {
+                Some((a.trim().parse::<f64>().ok()?, b.trim().parse::<f64>().ok()?))
+            });
             match parsed {
                 Some((lat, lon))
                     if (-90.0..=90.0).contains(&lat) && (-180.0..=180.0).contains(&lon) =>
@@ -97,7 +97,9 @@ pub async fn list(
             return Err(ServiceError::Invalid("radius_m needs near=lat,lon".into()));
         }
         (_, Some(r)) if !(r.is_finite() && r > 0.0) => {
-            return Err(ServiceError::Invalid(format!("radius_m: must be positive, got {r}")));
+            return Err(ServiceError::Invalid(format!(
+                "radius_m: must be positive, got {r}"
+            )));
         }
         _ => {}
     }

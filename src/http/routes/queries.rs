@@ -43,7 +43,11 @@ pub async fn explain(
             let dot = stored
                 .explanation
                 .to_dot(&stored.query_graph, &stored.place_graph);
-            Ok(([(header::CONTENT_TYPE, "text/vnd.graphviz; charset=utf-8")], dot).into_response())
+            Ok((
+                [(header::CONTENT_TYPE, "text/vnd.graphviz; charset=utf-8")],
+                dot,
+            )
+                .into_response())
         }
         Some(other) => Err(ServiceError::Invalid(format!(
             "format: expected json or dot, got {other:?}"
