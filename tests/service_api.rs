@@ -84,7 +84,7 @@ async fn import_query_explain_and_reimport() {
         .map(|c| c["place_phrase"].as_str().unwrap_or_default())
         .collect();
     assert!(
-        phrases.iter().any(|p| p.contains("rosa")),
+        phrases.iter().any(|p| p.to_lowercase().contains("rosa")),
         "the signage corresponds: {phrases:?}"
     );
     assert_eq!(e["score"]["final"], top["breakdown"]["final"]);

@@ -39,7 +39,8 @@ fn init_logging(json: bool) {
         .unwrap_or_else(|_| EnvFilter::new("info,sqlx=warn,hnsw_rs=warn,ort=warn"));
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr);
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()));
     // A second initialisation (tests) is harmless: keep the first subscriber.
     let _ = if json {
         builder.json().try_init()
