@@ -525,3 +525,59 @@ fn committed_openapi_spec_is_current() {
         "openapi/openapi.json is stale: run `cargo run -- openapi > openapi/openapi.json`"
     );
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_import_can_be_cancelled_and_reports_progress() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let app = TestApp::spawn(dir.path(), |_| {}).await;
+    let lines: String = (0..400)
+        .map(|i| {
+            json!({"place": format!("c-{i}"), "location": {"lat": 1.0 + i as f64 * 1e-4, "lon": 1.0},
+                   "frames": [{"description": format!("A red brick church with a sign reading \"{i}\".")}]})
+            .to_string()
+                + "\n"
+        })
+        .collect();
+    let r = app
+        .client
+        .post(app.url("/imports?traversal=cancel"))
+        .header("content-type", "application/x-ndjson")
+        .body(lines)
+        .send()
+        .await
+        .expect("import");
+    assert_eq!(r.status(), 202);
+    let accepted: Value = r.json().await.expect("json");
+    assert_eq!(accepted["total"], 400);
+    let id = accepted["job_id"].as_str().expect("id").to_owned();
+    let r = app
+        .client
+        .delete(app.url(&format!("/imports/{id}")))
+        .send()
+        .await
+        .expect("cancel");
+    assert_eq!(r.status(), 200);
+    let status = app.wait_job(&id).await;
+    assert_eq!(status["status"], "cancelled", "{status}");
+    assert!(status["done"].as_i64().unwrap() < 400, "{status}");
+    assert_eq!(status["total"], 400);
+    assert!(status["finished_at"].as_i64().is_some());
+    // Nothing more happens after the cancellation settles, and a second cancel conflicts.
+    tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+    let (_, later) = app.get_json(&format!("/imports/{id}")).await;
+    assert_eq!(later["done"], status["done"]);
+    let r = app
+        .client
+        .delete(app.url(&format!("/imports/{id}")))
+        .send()
+        .await
+        .expect("cancel again");
+    assert_eq!(r.status(), 409);
+    let (_, page) = app.get_json("/places?traversal=cancel&limit=1000").await;
+    assert_eq!(
+        page["places"].as_array().unwrap().len() as i64,
+        later["done"].as_i64().unwrap(),
+        "the places imported before the cancellation stay"
+    );
+    app.stop().await;
+}

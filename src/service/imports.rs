@@ -381,13 +381,20 @@ impl Service {
 
     /// `DELETE /imports/{id}`: cancels a queued or running job after its current batch.
     pub async fn cancel_import(&self, id: &str) -> Result<ImportStatus, ServiceError> {
+        let Some(job) = self.store.get_job(id).await? else {
+            return Err(ServiceError::NotFound(format!("no import {id}")));
+        };
+        if job.status.is_terminal() {
+            return Err(ServiceError::Conflict(format!(
+                "import {id} already {}: only queued or running imports can be cancelled",
+                job.status
+            )));
+        }
         if let Ok(mut c) = self.imports.cancelled.lock() {
             c.insert(id.to_owned());
         }
-        match self.store.cancel_job(id).await? {
-            Some(_) => self.import_status(id).await,
-            None => Err(ServiceError::NotFound(format!("no import {id}"))),
-        }
+        self.store.cancel_job(id).await?;
+        self.import_status(id).await
     }
 }
 

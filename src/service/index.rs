@@ -6,24 +6,48 @@ use super::Service;
 use super::models::Models;
 use crate::graph::SceneGraph;
 use crate::search::{Engine, IndexedPlace, PlaceMeta};
+use crate::store::IndexRow;
 use crate::traversal::Location;
 
 /// Every stored place into a new engine. Places without an embedding for the current model
 /// (a new model was deployed) are embedded now and their embedding stored.
 pub async fn rebuild(service: &Arc<Service>, models: &Models) -> anyhow::Result<Engine> {
-    let rows = service.store.index_rows(&models.model_id).await?;
+    // Typed decoding is several times faster at 100k places; a row whose graph does not
+    // parse makes it fail, and the slower generic pass then skips just that row.
+    let rows: Vec<IndexRow<Option<SceneGraph>>> = match service
+        .store
+        .index_rows_as::<SceneGraph>(&models.model_id)
+        .await
+    {
+        Ok(rows) => rows.into_iter().map(|r| r.map_graph(Some)).collect(),
+        Err(e) => {
+            tracing::warn!(error = %e, "typed index read failed; reading row by row");
+            service
+                    .store
+                    .index_rows(&models.model_id)
+                    .await?
+                    .into_iter()
+                    .map(|r| {
+                        let id = r.id;
+                        r.map_graph(|v| match serde_json::from_value(v) {
+                            Ok(g) => Some(g),
+                            Err(e) => {
+                                tracing::error!(place = id, error = %e, "stored graph does not parse; not indexed");
+                                None
+                            }
+                        })
+                    })
+                    .collect()
+        }
+    };
     let labelled = service.config.kernel.labelled;
     let mut places = Vec::with_capacity(rows.len());
     let mut missing: Vec<(PlaceMeta, SceneGraph)> = Vec::new();
     let mut skipped = 0usize;
     for row in rows {
-        let graph: SceneGraph = match serde_json::from_value(row.graph) {
-            Ok(g) => g,
-            Err(e) => {
-                skipped += 1;
-                tracing::error!(place = row.id, error = %e, "stored graph does not parse; not indexed");
-                continue;
-            }
+        let Some(graph) = row.graph else {
+            skipped += 1;
+            continue;
         };
         let meta = PlaceMeta {
             id: row.id,

@@ -22,6 +22,21 @@ pub struct IndexRow<G = Value> {
     pub embedding: Option<Vec<f32>>,
 }
 
+impl<G> IndexRow<G> {
+    /// The same row with its graph transformed.
+    pub fn map_graph<H>(self, f: impl FnOnce(G) -> H) -> IndexRow<H> {
+        IndexRow {
+            id: self.id,
+            traversal: self.traversal,
+            key: self.key,
+            lat: self.lat,
+            lon: self.lon,
+            graph: f(self.graph),
+            embedding: self.embedding,
+        }
+    }
+}
+
 impl Store {
     /// Every place in id order with its embedding under `model_id`.
     pub async fn index_rows(&self, model_id: &str) -> Result<Vec<IndexRow>, StoreError> {
