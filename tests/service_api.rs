@@ -32,6 +32,22 @@ async fn import_query_explain_and_reimport() {
     assert_eq!(status, 200);
     assert_eq!(page["places"].as_array().expect("places").len(), 10);
 
+    // Every node phrase of an imported place is in the persistent phrase table, so it is
+    // never encoded again by this deployment.
+    let id = page["places"][0]["id"].as_i64().expect("id");
+    let (_, place) = app.get_json(&format!("/places/{id}")).await;
+    let graph: t2g::graph::SceneGraph =
+        serde_json::from_value(place["graph"].clone()).expect("graph");
+    let phrases: Vec<String> = graph.nodes.iter().map(t2g::graph::Node::phrase).collect();
+    let stored = app
+        .service
+        .store
+        .phrase_vectors("all-MiniLM-L6-v2-int8", &phrases)
+        .await
+        .expect("phrase table");
+    assert_eq!(stored.len(), phrases.len(), "{phrases:?}");
+    assert!(stored.values().all(|v| v.len() == 384));
+
     // An operator's description of small-2 (the bakery), worded differently.
     let (status, out) = app
         .post_json(
