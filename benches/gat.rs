@@ -1,13 +1,33 @@
-//! GAT encoder forward pass per place graph (16 nodes, 24 edges), precomputed phrase features.
+//! GAT place encoder per place graph of 16 nodes / 24 edges, on ONE core, phrase encoding
+//! excluded (phrase vectors come from a table, as a warm phrase cache serves them). The
+//! model is the shipped checkpoint (`models/gat`: 384 → 4×256 → 4×256 → 1024).
 //!
-//! Run on one thread (candle sizes its CPU pools from these variables):
-//! `RAYON_NUM_THREADS=1 CANDLE_NUM_THREADS=1 cargo bench --bench gat`
+//! `cargo bench --bench gat`
+//!
+//! One core: candle's CPU matmul (gemm) sizes its parallelism from `RAYON_NUM_THREADS` on
+//! every call, and rayon's global pool reads it once, so `main` sets it to 1 before anything
+//! else runs; no environment needed (and any value given is overridden).
+//!
+//! * `gat/inference_embed_1_graph` — **the issue's figure**: [`GatInference::embed`], scene
+//!   graph in, embedding out (packing + forward).
+//! * `gat/inference_forward_1_graph` — the same from an already packed `GraphTensors`.
+//! * `gat/training_forward_1_graph` — [`GatEncoder::forward`], the training definition, on
+//!   the same batch (the old inference path), for the ratio.
+//! * `gat/*_32_graphs` — a batch of 32 such graphs; criterion's throughput line gives graphs/s.
+//! * `gat/inference_snapshot` — [`GatEncoder::inference`], paid once per model load.
+//!
+//! At the end (not in `cargo test`'s smoke run) the two forwards are timed alternately, 1 graph
+//! and 32 graphs, and the medians and their ratio are printed: a comparison under the same
+//! (noisy, shared-machine) conditions.
 
 use std::collections::HashMap;
 use std::hint::black_box;
+use std::path::Path;
+use std::time::{Duration, Instant};
 
-use criterion::{Criterion, criterion_group, criterion_main};
-use t2g::encode::gat::{GatConfig, GatEncoder, HashedBagOfWords, PhraseFeatures};
+use criterion::{Criterion, Throughput};
+use t2g::encode::DEFAULT_ENCODER_ID;
+use t2g::encode::gat::{GatEncoder, GatInference, GraphTensors, HashedBagOfWords, PhraseFeatures};
 use t2g::graph::{Edge, Node, SceneGraph};
 
 const LABELS: [&str; 12] = [
@@ -51,19 +71,18 @@ fn place_graph(seed: usize) -> SceneGraph {
     SceneGraph { nodes, edges }
 }
 
-/// Phrase vectors looked up from a table (as a warm phrase cache would serve them).
+/// Phrase vectors looked up from a table (as a warm phrase cache would serve them), under the
+/// shipped model's encoder id.
 struct Precomputed {
-    id: String,
-    dim: usize,
     table: HashMap<String, Vec<f32>>,
 }
 
 impl PhraseFeatures for Precomputed {
     fn id(&self) -> &str {
-        &self.id
+        DEFAULT_ENCODER_ID
     }
     fn dim(&self) -> usize {
-        self.dim
+        384
     }
     fn features(&self, phrases: &[&str]) -> anyhow::Result<Vec<Vec<f32>>> {
         phrases
@@ -79,9 +98,10 @@ impl PhraseFeatures for Precomputed {
 }
 
 fn bench(c: &mut Criterion) {
-    let config = GatConfig::default();
-    let hashed = HashedBagOfWords::new(config.in_dim);
-    let model = GatEncoder::new(config, hashed.id(), 0).expect("model");
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/gat");
+    let model = GatEncoder::load(&dir, DEFAULT_ENCODER_ID).expect("shipped checkpoint");
+    let fast = model.inference().expect("inference snapshot");
+    let hashed = HashedBagOfWords::new(384);
     let graphs: Vec<SceneGraph> = (0..32).map(place_graph).collect();
     let mut table = HashMap::new();
     for g in &graphs {
@@ -92,11 +112,7 @@ fn bench(c: &mut Criterion) {
             table.insert(e.relation.clone(), hashed.vector(&e.relation));
         }
     }
-    let features = Precomputed {
-        id: hashed.id().to_string(),
-        dim: hashed.dim(),
-        table,
-    };
+    let features = Precomputed { table };
     let one = model.tensors(&graphs[..1], &features).expect("batch");
     let batch = model.tensors(&graphs, &features).expect("batch");
     assert_eq!(one.num_nodes(), 16);
@@ -104,46 +120,79 @@ fn bench(c: &mut Criterion) {
 
     let mut group = c.benchmark_group("gat");
     group.sample_size(30);
-    group.warm_up_time(std::time::Duration::from_secs(1));
-    group.measurement_time(std::time::Duration::from_secs(3));
-    group.bench_function("forward_1_graph", |b| {
+    group.warm_up_time(Duration::from_secs(1));
+    group.measurement_time(Duration::from_secs(3));
+    group.bench_function("inference_embed_1_graph", |b| {
+        b.iter(|| fast.embed(black_box(&graphs[..1]), &features).unwrap())
+    });
+    group.bench_function("inference_forward_1_graph", |b| {
+        b.iter(|| fast.forward(black_box(&one)).unwrap())
+    });
+    group.bench_function("training_forward_1_graph", |b| {
         b.iter(|| model.forward(black_box(&one)).unwrap())
     });
-    group.bench_function("embed_1_graph", |b| {
-        b.iter(|| model.embed(black_box(&graphs[..1]), &features).unwrap())
+    group.throughput(Throughput::Elements(32));
+    group.bench_function("inference_embed_32_graphs", |b| {
+        b.iter(|| fast.embed(black_box(&graphs), &features).unwrap())
     });
-    group.bench_function("forward_32_graphs", |b| {
+    group.bench_function("training_forward_32_graphs", |b| {
         b.iter(|| model.forward(black_box(&batch)).unwrap())
     });
-    group.bench_function("embed_32_graphs", |b| {
-        b.iter(|| model.embed(black_box(&graphs), &features).unwrap())
+    group.throughput(Throughput::Elements(1));
+    group.bench_function("inference_snapshot", |b| {
+        b.iter(|| model.inference().unwrap())
     });
     group.finish();
 
-    // A narrower variant (hidden 128 per head: 987,776 parameters) for the latency trade-off.
-    let small = GatEncoder::new(
-        GatConfig {
-            hidden: 128,
-            ..GatConfig::default()
-        },
-        hashed.id(),
-        0,
-    )
-    .expect("model");
-    let one_small = small.tensors(&graphs[..1], &features).expect("batch");
-    let batch_small = small.tensors(&graphs, &features).expect("batch");
-    let mut group = c.benchmark_group("gat_hidden128");
-    group.sample_size(30);
-    group.warm_up_time(std::time::Duration::from_secs(1));
-    group.measurement_time(std::time::Duration::from_secs(3));
-    group.bench_function("forward_1_graph", |b| {
-        b.iter(|| small.forward(black_box(&one_small)).unwrap())
-    });
-    group.bench_function("forward_32_graphs", |b| {
-        b.iter(|| small.forward(black_box(&batch_small)).unwrap())
-    });
-    group.finish();
+    if std::env::args().any(|a| a == "--bench") {
+        back_to_back("1 graph", &model, &fast, &one, 1);
+        back_to_back("32 graphs", &model, &fast, &batch, 32);
+    }
 }
 
-criterion_group!(benches, bench);
-criterion_main!(benches);
+/// Times the training forward and the inference forward alternately (31 rounds) and prints
+/// the median time per graph of each and their ratio.
+fn back_to_back(
+    what: &str,
+    model: &GatEncoder,
+    fast: &GatInference,
+    batch: &GraphTensors,
+    graphs: usize,
+) {
+    let reps = if graphs == 1 { 20 } else { 2 };
+    let time = |f: &dyn Fn()| {
+        let t = Instant::now();
+        for _ in 0..reps {
+            f();
+        }
+        t.elapsed().as_secs_f64() / (reps * graphs) as f64
+    };
+    let (mut old, mut new) = (Vec::new(), Vec::new());
+    for _ in 0..31 {
+        old.push(time(&|| {
+            black_box(model.forward(batch).unwrap());
+        }));
+        new.push(time(&|| {
+            black_box(fast.forward(batch).unwrap());
+        }));
+    }
+    old.sort_by(f64::total_cmp);
+    new.sort_by(f64::total_cmp);
+    let (o, n) = (old[15], new[15]);
+    println!(
+        "back to back, {what}, one core: training forward {:.3} ms/graph, inference forward \
+         {:.3} ms/graph, ratio {:.2}",
+        o * 1e3,
+        n * 1e3,
+        o / n
+    );
+}
+
+fn main() {
+    // SAFETY: the first statement of `main`, before this process has started any thread, so
+    // nothing reads the environment concurrently.
+    unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
+    let mut criterion = Criterion::default().configure_from_args();
+    bench(&mut criterion);
+    criterion.final_summary();
+}

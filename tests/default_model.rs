@@ -35,6 +35,12 @@ fn shipped_checkpoint_loads_and_embeds() {
     ];
     let z = model.embed(&graphs, &features).expect("embedding");
     assert_eq!(z.len(), 3);
+    let fast = model.inference().expect("inference snapshot");
+    let diff = max_abs_diff(&z, &fast.embed(&graphs, &features).expect("inference path"));
+    assert!(
+        diff <= 1e-5,
+        "inference path vs forward: max abs diff {diff:e}"
+    );
     for v in &z {
         let norm: f32 = v.iter().map(|x| x * x).sum::<f32>().sqrt();
         assert!((norm - 1.0).abs() < 1e-4, "norm {norm}");
@@ -72,7 +78,14 @@ fn fake_minilm() -> impl PhraseFeatures {
 /// A 16-node / 24-edge place graph, a graph with an isolated node and multi-edges, a one-node
 /// graph and an empty graph.
 fn fixture_graphs() -> Vec<SceneGraph> {
-    const LABELS: [&str; 6] = ["building", "tree", "sign", "street light", "bench", "church"];
+    const LABELS: [&str; 6] = [
+        "building",
+        "tree",
+        "sign",
+        "street light",
+        "bench",
+        "church",
+    ];
     const ATTRS: [&str; 5] = ["red", "tall", "brick", "green", "old"];
     const RELS: [&str; 5] = ["left of", "right of", "behind", "next to", "across from"];
     let place = SceneGraph {
@@ -142,9 +155,30 @@ fn shipped_checkpoint_reproduces_recorded_embeddings() {
     let recorded: Vec<Vec<f32>> =
         serde_json::from_value(fixture["embeddings"].clone()).expect("embeddings");
     assert_eq!(recorded.len(), graphs.len());
-    assert!(recorded[3].iter().all(|&v| v == 0.0), "the empty graph embeds to 0");
+    assert!(
+        recorded[3].iter().all(|&v| v == 0.0),
+        "the empty graph embeds to 0"
+    );
     let diff = max_abs_diff(&forward, &recorded);
-    assert!(diff <= 1e-5, "candle forward vs recorded: max abs diff {diff:e}");
+    assert!(
+        diff <= 1e-5,
+        "candle forward vs recorded: max abs diff {diff:e}"
+    );
+    // The inference path gives the same embeddings with the shipped weights.
+    let fast = model.inference().expect("inference snapshot");
+    let embedded = fast.embed(&graphs, &features).expect("inference path");
+    let diff = max_abs_diff(&embedded, &recorded);
+    assert!(
+        diff <= 1e-5,
+        "inference path vs recorded: max abs diff {diff:e}"
+    );
+    for (g, want) in graphs.iter().zip(&recorded) {
+        let alone = fast
+            .embed(std::slice::from_ref(g), &features)
+            .expect("one graph");
+        let diff = max_abs_diff(&alone, std::slice::from_ref(want));
+        assert!(diff <= 1e-5, "one graph alone: max abs diff {diff:e}");
+    }
 }
 
 fn max_abs_diff(a: &[Vec<f32>], b: &[Vec<f32>]) -> f32 {

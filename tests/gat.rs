@@ -536,3 +536,174 @@ fn load_for_checks_feature_dimensions() {
     let err = GatEncoder::load_for(dir.path(), &dense_features(4)).unwrap_err();
     assert!(matches!(err, GatError::DimMismatch { .. }), "{err}");
 }
+
+/// Random scene graphs over a small vocabulary: 2–20 nodes, random edges (repeated pairs, so
+/// multi-edges, and nodes left without any edge), then a one-node graph, a graph whose only
+/// edge is a self-loop (dropped when packing) and an empty graph.
+fn random_graphs(rng: &mut ChaCha8Rng, count: usize) -> Vec<SceneGraph> {
+    const LABELS: [&str; 6] = ["building", "tree", "sign", "lamp", "bench", "church"];
+    const RELS: [&str; 4] = ["left of", "right of", "behind", "next to"];
+    let mut graphs: Vec<SceneGraph> = (0..count)
+        .map(|_| {
+            let n = rng.random_range(2..=20);
+            let nodes = (0..n)
+                .map(|i| {
+                    let attrs: Vec<String> = (0..rng.random_range(0..3))
+                        .map(|a| format!("attr{}", rng.random_range(0..5) + a))
+                        .collect();
+                    Node::new(
+                        i.to_string(),
+                        LABELS[rng.random_range(0..LABELS.len())],
+                        attrs,
+                    )
+                })
+                .collect();
+            let edges = (0..rng.random_range(0..=2 * n))
+                .filter_map(|_| {
+                    // Endpoints from the first ~2/3 of the nodes, so some nodes stay isolated.
+                    let s = rng.random_range(0..(2 * n / 3).max(1));
+                    let t = rng.random_range(0..(2 * n / 3).max(2));
+                    (s != t).then(|| {
+                        Edge::new(
+                            s.to_string(),
+                            t.to_string(),
+                            RELS[rng.random_range(0..RELS.len())],
+                        )
+                    })
+                })
+                .collect();
+            SceneGraph { nodes, edges }
+        })
+        .collect();
+    graphs.push(graph(vec![node("x", "bench", &["wooden"])], &[]));
+    graphs.push(graph(vec![node("y", "tower", &[])], &[("y", "y", "above")]));
+    graphs.push(SceneGraph::default());
+    graphs
+}
+
+fn max_abs_diff(a: &[Vec<f32>], b: &[Vec<f32>]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .flat_map(|(x, y)| {
+            assert_eq!(x.len(), y.len());
+            x.iter().zip(y).map(|(p, q)| (p - q).abs())
+        })
+        .fold(0.0, f32::max)
+}
+
+/// Random (non-zero) biases, so that the inference path's bias handling is exercised.
+fn randomise_biases(model: &GatEncoder, rng: &mut ChaCha8Rng) {
+    for (name, var) in model.named_vars() {
+        if name.ends_with("bias") {
+            let v: Vec<f64> = (0..var.elem_count())
+                .map(|_| rng.random_range(-0.5..0.5))
+                .collect();
+            let t = Tensor::from_vec(v, var.dims(), &Device::Cpu)
+                .unwrap()
+                .to_dtype(var.dtype())
+                .unwrap();
+            var.set(&t).unwrap();
+        }
+    }
+}
+
+// (8) The inference path equals the training forward on random graphs, for every layer count,
+// head mode and edge direction, batched and one graph at a time.
+#[test]
+fn inference_path_matches_the_training_forward() {
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let features = dense_features(12);
+    let mut worst = 0f32;
+    for layers in 1..=3 {
+        for concat_last in [false, true] {
+            for bidirectional in [true, false] {
+                let config = GatConfig {
+                    in_dim: 12,
+                    edge_dim: 12,
+                    hidden: 5,
+                    heads: 3,
+                    layers,
+                    concat_last,
+                    out_dim: 7,
+                    bidirectional,
+                    ..GatConfig::default()
+                };
+                let what =
+                    format!("layers={layers} concat_last={concat_last} bidir={bidirectional}");
+                let model = GatEncoder::new(config, "dense-fake", layers as u64).unwrap();
+                randomise_biases(&model, &mut rng);
+                let fast = model.inference().unwrap();
+                let graphs = random_graphs(&mut rng, 6);
+                let batch = model.tensors(&graphs, &features).unwrap();
+                let reference = model.forward(&batch).unwrap().to_vec2::<f32>().unwrap();
+                let batched = fast.forward(&batch).unwrap();
+                let diff = max_abs_diff(&reference, &batched);
+                assert!(diff <= 1e-5, "{what}: max abs diff {diff:e}");
+                worst = worst.max(diff);
+                assert!(batched.last().unwrap().iter().all(|&v| v == 0.0), "{what}");
+                for (g, want) in graphs.iter().zip(&reference) {
+                    let alone = fast.embed(std::slice::from_ref(g), &features).unwrap();
+                    let diff = max_abs_diff(&alone, std::slice::from_ref(want));
+                    assert!(
+                        diff <= 1e-5,
+                        "{what}: one graph alone, max abs diff {diff:e}"
+                    );
+                }
+            }
+        }
+    }
+    println!("inference vs training forward: max abs diff {worst:e}");
+}
+
+// (9) The same at the default (shipped) size, and for an f64 model computed in f32.
+#[test]
+fn inference_path_matches_at_default_size_and_from_f64() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let features = dense_features(384);
+    let model = GatEncoder::new(GatConfig::default(), "dense-fake", 3).unwrap();
+    randomise_biases(&model, &mut rng);
+    let graphs = random_graphs(&mut rng, 4);
+    let reference = model.embed(&graphs, &features).unwrap();
+    let fast = model
+        .inference()
+        .unwrap()
+        .embed(&graphs, &features)
+        .unwrap();
+    let diff = max_abs_diff(&reference, &fast);
+    assert!(diff <= 1e-5, "default size: max abs diff {diff:e}");
+
+    let small =
+        GatEncoder::new_with(tiny_config(), "dense-fake", 4, DType::F64, &Device::Cpu).unwrap();
+    let features = dense_features(3);
+    let graphs = random_graphs(&mut rng, 3);
+    let reference: Vec<Vec<f32>> = small.embed(&graphs, &features).unwrap();
+    let fast = small
+        .inference()
+        .unwrap()
+        .embed(&graphs, &features)
+        .unwrap();
+    let diff = max_abs_diff(&reference, &fast);
+    assert!(diff <= 1e-5, "f64 model: max abs diff {diff:e}");
+}
+
+#[test]
+fn inference_path_checks_its_inputs() {
+    let model = GatEncoder::new(tiny_config(), "dense-fake", 1).unwrap();
+    let fast = model.inference().unwrap();
+    assert_eq!(fast.encoder_id(), "dense-fake");
+    assert_eq!(fast.config(), model.config());
+    let graphs = toy_graphs();
+    let err = fast.embed(&graphs, &HashedBagOfWords::new(3)).unwrap_err();
+    assert!(matches!(err, GatError::EncoderMismatch { .. }), "{err}");
+    let err = fast.embed(&graphs, &dense_features(5)).unwrap_err();
+    assert!(matches!(err, GatError::DimMismatch { .. }), "{err}");
+    assert!(fast.embed(&[], &dense_features(3)).unwrap().is_empty());
+    // A hand-built batch with an out-of-range edge is refused, not indexed.
+    let mut batch = model.tensors(&graphs, &dense_features(3)).unwrap();
+    batch.edge_index.0[0] = 999;
+    assert!(matches!(
+        fast.forward(&batch),
+        Err(GatError::InvalidInput(_))
+    ));
+}

@@ -16,14 +16,17 @@ pub struct ValidationSplit {
     pub truth: GroundTruth,
 }
 
+/// Embeds `graphs` with the model's current weights, through its inference path
+/// ([`GatEncoder::inference`]: the same embeddings up to f32 rounding, several times faster).
 pub fn embed_all(
     model: &GatEncoder,
     graphs: &[SceneGraph],
     features: &dyn PhraseFeatures,
 ) -> anyhow::Result<Vec<Vec<f32>>> {
+    let fast = model.inference()?;
     let mut out = Vec::with_capacity(graphs.len());
     for chunk in graphs.chunks(EMBED_CHUNK) {
-        out.extend(model.embed(chunk, features)?);
+        out.extend(fast.embed(chunk, features)?);
     }
     Ok(out)
 }

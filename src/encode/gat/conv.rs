@@ -254,6 +254,53 @@ impl GatConv {
     }
 }
 
+/// A [`GatConv`]'s parameters with its attention vectors folded into the projections, in f32
+/// on the CPU, for [`super::GatInference`].
+///
+/// Per head `h`, `a_src·lin(x) = x·(lin·A_src)` and `a_edge·lin_edge(e) = e·(lin_edge·A_edge)`
+/// with `A` the block-diagonal `[H·C, H]` matrix of an attention vector: the same products the
+/// training forward computes, associated differently (folded in f64, then rounded to f32).
+pub(crate) struct FoldedConv {
+    /// `lin.weight`, `[in, H·C]`.
+    pub lin: Tensor,
+    /// `[in, 2H]`: `lin·A_src` in columns `0..H`, `lin·A_dst` in `H..2H`.
+    pub att_node: Tensor,
+    /// `[edge_dim, H]`: `lin_edge·A_edge`.
+    pub att_edge: Tensor,
+    pub bias: Vec<f32>,
+    pub heads: usize,
+    pub hidden: usize,
+    pub concat: bool,
+    pub negative_slope: f32,
+}
+
+impl GatConv {
+    /// Folds the attention vectors into the projections (see [`FoldedConv`]).
+    pub(crate) fn fold(&self) -> Result<FoldedConv> {
+        let (h, c) = (self.heads, self.hidden);
+        let f64 = |t: &Tensor| t.to_device(&Device::Cpu)?.to_dtype(DType::F64);
+        let mask = head_mask(h, c, DType::F64, &Device::Cpu)?;
+        let block = |att: &Tensor| f64(att)?.reshape((h * c, 1))?.broadcast_mul(&mask);
+        let lin = f64(&self.lin)?;
+        let att_node = lin.matmul(&Tensor::cat(
+            &[block(&self.att_src)?, block(&self.att_dst)?],
+            1,
+        )?)?;
+        let att_edge = f64(&self.lin_edge)?.matmul(&block(&self.att_edge)?)?;
+        let f32 = |t: Tensor| t.to_dtype(DType::F32);
+        Ok(FoldedConv {
+            lin: f32(lin)?,
+            att_node: f32(att_node)?,
+            att_edge: f32(att_edge)?,
+            bias: self.bias.to_dtype(DType::F32)?.to_vec1::<f32>()?,
+            heads: h,
+            hidden: c,
+            concat: self.concat,
+            negative_slope: self.negative_slope as f32,
+        })
+    }
+}
+
 /// `[H·C, H]` with 1 where row `h·C + c` meets column `h`.
 fn head_mask(h: usize, c: usize, dtype: DType, device: &Device) -> Result<Tensor> {
     let mut m = vec![0f64; h * c * h];

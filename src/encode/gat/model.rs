@@ -10,7 +10,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::conv::AttnDropout;
-use super::{Adjacency, GatConfig, GatConv, GatError, GraphTensors, PhraseFeatures, Result};
+use super::{
+    Adjacency, GatConfig, GatConv, GatError, GatInference, GraphTensors, PhraseFeatures, Result,
+};
 use crate::graph::SceneGraph;
 
 /// File names inside a checkpoint directory.
@@ -221,26 +223,25 @@ impl GatEncoder {
     }
 
     fn check_features<F: PhraseFeatures + ?Sized>(&self, features: &F) -> Result<()> {
-        if features.id() != self.encoder_id {
-            return Err(GatError::EncoderMismatch {
-                expected: self.encoder_id.clone(),
-                found: features.id().to_string(),
-            });
-        }
-        let dims = [
-            ("node features", self.config.in_dim),
-            ("edge features", self.config.edge_dim),
-        ];
-        for (what, expected) in dims {
-            if features.dim() != expected {
-                return Err(GatError::DimMismatch {
-                    what: format!("{what} from `{}`", features.id()),
-                    expected,
-                    found: features.dim(),
-                });
-            }
-        }
-        Ok(())
+        check_features(&self.config, &self.encoder_id, features)
+    }
+
+    /// A snapshot of the current weights for fast inference ([`GatInference`]: same math,
+    /// equal output up to f32 rounding). Take it once after loading (a few milliseconds for the
+    /// default size) and again after any training step that should count.
+    pub fn inference(&self) -> Result<GatInference> {
+        let layers = self
+            .convs
+            .iter()
+            .map(GatConv::fold)
+            .collect::<Result<Vec<_>>>()?;
+        GatInference::from_parts(
+            self.config.clone(),
+            self.encoder_id.clone(),
+            layers,
+            &self.proj_weight,
+            &self.proj_bias,
+        )
     }
 
     /// Graph embeddings `[num_graphs, out_dim]`, L2-normalised; rows of graphs without nodes are 0.
@@ -461,4 +462,32 @@ impl GatEncoder {
         model.training = ck.training;
         Ok(model)
     }
+}
+
+/// Refuses features from another encoder than `encoder_id` or of the wrong width.
+pub(crate) fn check_features<F: PhraseFeatures + ?Sized>(
+    config: &GatConfig,
+    encoder_id: &str,
+    features: &F,
+) -> Result<()> {
+    if features.id() != encoder_id {
+        return Err(GatError::EncoderMismatch {
+            expected: encoder_id.to_string(),
+            found: features.id().to_string(),
+        });
+    }
+    let dims = [
+        ("node features", config.in_dim),
+        ("edge features", config.edge_dim),
+    ];
+    for (what, expected) in dims {
+        if features.dim() != expected {
+            return Err(GatError::DimMismatch {
+                what: format!("{what} from `{}`", features.id()),
+                expected,
+                found: features.dim(),
+            });
+        }
+    }
+    Ok(())
 }
