@@ -1,14 +1,23 @@
-//! Phrase encoding, batch of 32 short scene-graph phrases, on 1 and 2 ONNX Runtime threads.
-//! Criterion's throughput line gives phrases/s; time per phrase = batch time / 32.
+//! Phrase encoding: time **per phrase** in batches of 32 short scene-graph phrases on 2 ONNX
+//! Runtime threads (2 cores) — the issue's figure — plus the same on 1 thread and, for the
+//! ratio, the previous default session set-up (`SkipLayerNormFusion` on).
 //!
-//! Needs `scripts/setup-models.sh`. Also measures `model-fp32.onnx` when it is there
-//! (`scripts/setup-models.sh --fp32`) and, with `T2G_BENCH_ALL=1`, the int8 model with thread
-//! spinning on and with graph optimisation off (weights dequantised on every call).
+//! `cargo bench --bench encoder`
+//!
+//! Criterion's `time` is per phrase: each iteration encodes the batch of 32 and counts a 32nd
+//! of its wall time. Needs `scripts/setup-models.sh`. Also measures `model-fp32.onnx` when it
+//! is there (`scripts/setup-models.sh --fp32`) and, with `T2G_BENCH_ALL=1`, the int8 model with
+//! thread spinning on and with graph optimisation off (weights dequantised on every call).
+//!
+//! At the end (not in `cargo test`'s smoke run) the default and the previous set-up are timed
+//! alternately on 2 threads and their medians, minima, CPU time and ratio printed: on a machine
+//! shared with other work the wall times vary from minute to minute, so only figures taken
+//! back to back compare.
 
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use criterion::Criterion;
 use t2g::encode::{OnnxOptions, OnnxPhraseEncoder, PhraseEncoder};
 
 const PHRASES: [&str; 32] = [
@@ -53,38 +62,65 @@ fn encoder(c: &mut Criterion) {
         "the encoder benchmark needs {}: run scripts/setup-models.sh first",
         dir.display()
     );
-    // (name, model file, graph optimisation, thread spinning)
-    let mut variants = vec![("int8", "model.onnx", true, false)];
+    let default = OnnxOptions::default();
+    let before = OnnxOptions {
+        disabled_optimizers: Vec::new(),
+        ..OnnxOptions::default()
+    };
+    // (name, options)
+    let mut variants = vec![
+        ("default/threads=2", default.clone()),
+        (
+            "default/threads=1",
+            OnnxOptions {
+                threads: 1,
+                ..default.clone()
+            },
+        ),
+        ("before/threads=2", before.clone()),
+    ];
     if dir.join("model-fp32.onnx").is_file() {
-        variants.push(("fp32", "model-fp32.onnx", true, false));
+        let fp32 = OnnxOptions {
+            model_file: Some("model-fp32.onnx".to_owned()),
+            ..default.clone()
+        };
+        variants.push(("fp32/threads=2", fp32));
     }
     if std::env::var_os("T2G_BENCH_ALL").is_some() {
-        variants.push(("int8-spin", "model.onnx", true, true));
-        variants.push(("int8-unoptimized", "model.onnx", false, false));
+        let spin = OnnxOptions {
+            spin: true,
+            ..default.clone()
+        };
+        let unoptimized = OnnxOptions {
+            optimize: false,
+            ..default.clone()
+        };
+        variants.push(("int8-spin/threads=2", spin));
+        variants.push(("int8-unoptimized/threads=2", unoptimized));
     }
-    let mut group = c.benchmark_group("encode_batch32");
+    let per = PHRASES.len() as u32;
+    let mut group = c.benchmark_group("encoder_per_phrase_batch32");
     group
-        .throughput(Throughput::Elements(PHRASES.len() as u64))
         .sample_size(20)
         .measurement_time(Duration::from_secs(8));
-    for (name, model, optimize, spin) in variants {
-        for threads in [1, 2] {
-            let opts = OnnxOptions {
-                threads,
-                model_file: Some(model.to_owned()),
-                optimize,
-                spin,
-                ..OnnxOptions::default()
-            };
-            let e = OnnxPhraseEncoder::load_with(&dir, &opts).expect("load encoder");
-            let id = format!("{name}/threads={threads}");
-            group.bench_function(&id, |b| b.iter(|| e.encode(&PHRASES).expect("encode")));
-            if bench_mode() {
-                cpu_time_per_phrase(&id, &e);
-            }
-        }
+    for (name, opts) in variants {
+        let e = OnnxPhraseEncoder::load_with(&dir, &opts).expect("load encoder");
+        group.bench_function(name, |b| {
+            b.iter_custom(|iters| {
+                let t = Instant::now();
+                for _ in 0..iters {
+                    e.encode(&PHRASES).expect("encode");
+                }
+                t.elapsed() / per
+            })
+        });
     }
     group.finish();
+    if bench_mode() {
+        let new = OnnxPhraseEncoder::load_with(&dir, &default).expect("load encoder");
+        let old = OnnxPhraseEncoder::load_with(&dir, &before).expect("load encoder");
+        back_to_back(&new, &old);
+    }
 }
 
 /// True under `cargo bench` (criterion's `--bench`), false in `cargo test`'s smoke run.
@@ -101,31 +137,51 @@ fn cpu_seconds() -> Option<f64> {
     Some(ticks / 100.0) // USER_HZ
 }
 
-/// Over 60 batches: median and minimum wall time per phrase, and CPU time per phrase. On a
-/// machine shared with other work the minimum approaches the uncontended speed and the CPU
-/// time shows the work done; the median includes waiting for a core.
-fn cpu_time_per_phrase(id: &str, e: &OnnxPhraseEncoder) {
-    let n = 60;
-    let Some(c0) = cpu_seconds() else {
-        return;
-    };
-    let mut walls: Vec<f64> = (0..n)
-        .map(|_| {
-            let t = Instant::now();
-            e.encode(&PHRASES).expect("encode");
-            t.elapsed().as_secs_f64()
-        })
-        .collect();
-    let cpu = cpu_seconds().unwrap_or(c0) - c0;
-    walls.sort_by(f64::total_cmp);
+/// Per phrase (batch of 32, 2 threads): the default and the previous set-up alternately, in
+/// 6 rounds of 10 batches each; median and minimum wall time, CPU time (all threads), and the
+/// ratio of the medians. The minimum approaches the uncontended speed; the median includes
+/// waiting for a core.
+fn back_to_back(new: &OnnxPhraseEncoder, old: &OnnxPhraseEncoder) {
+    let (rounds, batches) = (6, 10);
     let per = PHRASES.len() as f64;
+    let (mut walls_new, mut walls_old) = (Vec::new(), Vec::new());
+    let (mut cpu_new, mut cpu_old) = (0.0, 0.0);
+    for _ in 0..rounds {
+        for (e, walls, cpu) in [
+            (new, &mut walls_new, &mut cpu_new),
+            (old, &mut walls_old, &mut cpu_old),
+        ] {
+            let c0 = cpu_seconds().unwrap_or(0.0);
+            for _ in 0..batches {
+                let t = Instant::now();
+                e.encode(&PHRASES).expect("encode");
+                walls.push(t.elapsed().as_secs_f64() * 1e3 / per);
+            }
+            *cpu += cpu_seconds().unwrap_or(0.0) - c0;
+        }
+    }
+    let n = rounds * batches;
+    let report = |what: &str, walls: &mut Vec<f64>, cpu: f64| {
+        walls.sort_by(f64::total_cmp);
+        println!(
+            "back to back, {what}: per phrase (batch of 32, 2 threads): median {:.3} ms, min {:.3} \
+             ms wall; {:.3} ms CPU",
+            walls[n / 2],
+            walls[0],
+            cpu * 1e3 / (per * n as f64)
+        );
+        walls[n / 2]
+    };
+    let m_new = report("default", &mut walls_new, cpu_new);
+    let m_old = report("before (SkipLayerNormFusion on)", &mut walls_old, cpu_old);
     println!(
-        "{id}: per phrase (batch of 32): median {:.3} ms, min {:.3} ms wall; {:.3} ms CPU (all threads)",
-        walls[n / 2] * 1e3 / per,
-        walls[0] * 1e3 / per,
-        cpu * 1e3 / (per * n as f64)
+        "back to back: before/default median ratio {:.2}",
+        m_old / m_new
     );
 }
 
-criterion_group!(benches, encoder);
-criterion_main!(benches);
+fn main() {
+    let mut criterion = Criterion::default().configure_from_args();
+    encoder(&mut criterion);
+    criterion.final_summary();
+}

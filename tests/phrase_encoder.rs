@@ -153,6 +153,16 @@ fn padding_does_not_change_the_vector() {
 }
 
 #[test]
+fn phrases_are_not_padded_and_long_ones_are_truncated() {
+    let e = encoder();
+    // [CLS] left of [SEP]: no padding to tokenizer.json's 128.
+    assert_eq!(e.token_count("left of").unwrap(), 4);
+    assert_eq!(e.token_count("red brick building").unwrap(), 5);
+    let long = "tree ".repeat(300);
+    assert_eq!(e.token_count(&long).unwrap(), 128);
+}
+
+#[test]
 fn similar_phrases_are_closer() {
     let e = encoder();
     let v = e

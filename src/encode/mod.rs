@@ -15,8 +15,8 @@ mod phrase;
 pub use cache::{CacheStats, CachedEncoder};
 pub use error::EncodeError;
 pub use onnx::{
-    DEFAULT_ENCODER_ID, DEFAULT_MODELS_DIR, DEFAULT_ORT_LIBRARY, MINILM_DIM, ORT_DYLIB_ENV,
-    OnnxOptions, OnnxPhraseEncoder,
+    DEFAULT_DISABLED_OPTIMIZERS, DEFAULT_ENCODER_ID, DEFAULT_MODELS_DIR, DEFAULT_ORT_LIBRARY,
+    MINILM_DIM, ORT_DYLIB_ENV, OnnxOptions, OnnxPhraseEncoder,
 };
 pub use phrase::PhraseEncoder;
 

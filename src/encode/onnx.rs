@@ -19,7 +19,7 @@
 //! does not depend on the batch it is in (< 1e-5, tested), and results come back in input
 //! order.
 //!
-//! # Speed: the int8 weights
+//! # Speed
 //!
 //! `model.onnx` stores its weights as int8 and rebuilds them with `Cast * scale` in the graph.
 //! With graph optimisation disabled ONNX Runtime redoes that on every run (measured: ~30 ms for
@@ -27,8 +27,20 @@
 //! constant folding evaluates it once when the session is built, so the per-call cost
 //! disappears. This encoder always uses [`GraphOptimizationLevel::All`]. The compute itself is
 //! fp32 either way. `scripts/setup-models.sh --fp32` writes the folded model
-//! (`model-fp32.onnx`, bit-identical outputs) which only shortens session load (~0.6 → ~0.3 s);
+//! (`model-fp32.onnx`, bit-identical outputs) which only shortens session load (~0.3 → ~0.2 s);
 //! `manifest.json` then names it.
+//!
+//! Where a batch of 32 short phrases (147 tokens) goes, on one thread: about two thirds in the
+//! fp32 weight matmuls (≈ 21 MFLOP per token, run by MLAS at ~100 GFLOP/s, close to its peak
+//! here), a tenth in attention, the rest in element-wise ops; one run costs about as much as a
+//! dozen tokens whatever its size (streaming the 42 MB of transformer weights), hence the
+//! length-sorted chunks above. Measured and kept: leaving out `SkipLayerNormFusion`
+//! ([`DEFAULT_DISABLED_OPTIMIZERS`], ~8% less CPU time). Measured and not kept (< 4%, or worse):
+//! a saved ONNX Runtime-optimised model (load time only), memory pattern or arena off, fusing
+//! attention into `com.microsoft.Attention`, `BiasGelu` fusion, packing all phrases of a batch
+//! into one sequence with a block-diagonal mask, two single-threaded sessions in parallel instead
+//! of two intra-op threads. Dynamic int8 quantisation (`MatMulInteger`) runs 2.5× faster but moves
+//! vectors by up to 0.09 (cosine 0.87 to the reference): far outside the parity tolerance.
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -79,7 +91,17 @@ pub struct OnnxOptions {
     /// measure what it saves (with the int8 model, the weights are then dequantised on every
     /// call).
     pub optimize: bool,
+    /// ONNX Runtime graph optimisers to leave out, by name; default
+    /// [`DEFAULT_DISABLED_OPTIMIZERS`].
+    pub disabled_optimizers: Vec<String>,
 }
+
+/// Graph optimisers [`OnnxOptions`] leaves out by default: `SkipLayerNormFusion`. Its fused
+/// residual-add + LayerNorm kernel is slower on this model than the plain `Add` and
+/// `LayerNormalization` it replaces (ONNX Runtime 1.32, CPU; measured in CPU time per phrase
+/// in batches of 32: about 8% of the whole model). The outputs stay within 2e-7 of the fused
+/// model's (normalised vectors), far inside the parity tolerance.
+pub const DEFAULT_DISABLED_OPTIMIZERS: &[&str] = &["SkipLayerNormFusion"];
 
 impl Default for OnnxOptions {
     fn default() -> Self {
@@ -92,6 +114,10 @@ impl Default for OnnxOptions {
             max_tokens: 128,
             spin: false,
             optimize: true,
+            disabled_optimizers: DEFAULT_DISABLED_OPTIMIZERS
+                .iter()
+                .map(|s| (*s).to_owned())
+                .collect(),
         }
     }
 }
@@ -303,6 +329,16 @@ impl OnnxPhraseEncoder {
         &self.model_path
     }
 
+    /// How many tokens the model runs for `phrase`: [CLS] and [SEP] included, truncated at
+    /// [`OnnxOptions::max_tokens`], never padded (`tokenizer.json` pads to 128; that is turned
+    /// off, and each chunk is padded only to its own longest phrase).
+    pub fn token_count(&self, phrase: &str) -> Result<usize, EncodeError> {
+        Ok(self
+            .tokenize(&[phrase])?
+            .pop()
+            .map_or(0, |e| e.get_ids().len()))
+    }
+
     fn tokenize(&self, phrases: &[&str]) -> Result<Vec<Encoding>, EncodeError> {
         phrases
             .iter()
@@ -487,7 +523,7 @@ fn build_session(
         path: model.to_path_buf(),
         reason,
     };
-    Session::builder(env)
+    let mut builder = Session::builder(env)
         .map_err(|e| err(e.to_string()))?
         .with_optimization_level(if opts.optimize {
             GraphOptimizationLevel::All
@@ -500,7 +536,13 @@ fn build_session(
         .with_inter_threads(1)
         .map_err(|e| err(e.to_string()))?
         .with_intra_op_spinning(opts.spin)
-        .map_err(|e| err(e.to_string()))?
+        .map_err(|e| err(e.to_string()))?;
+    if !opts.disabled_optimizers.is_empty() {
+        builder = builder
+            .with_disabled_optimizers(opts.disabled_optimizers.join(";"))
+            .map_err(|e| err(e.to_string()))?;
+    }
+    builder
         .commit_from_file(model)
         .map_err(|e| err(e.to_string()))
 }
