@@ -17,8 +17,8 @@
 //! * `gat/inference_snapshot` — [`GatEncoder::inference`], paid once per model load.
 //!
 //! At the end (not in `cargo test`'s smoke run) the two forwards are timed alternately, 1 graph
-//! and 32 graphs, and the medians and their ratio are printed: a comparison under the same
-//! (noisy, shared-machine) conditions.
+//! and 32 graphs, and the medians, their ratio and the CPU time per graph are printed: a
+//! comparison under the same (noisy, shared-machine) conditions.
 
 use std::collections::HashMap;
 use std::hint::black_box;
@@ -151,7 +151,9 @@ fn bench(c: &mut Criterion) {
 }
 
 /// Times the training forward and the inference forward alternately (31 rounds) and prints
-/// the median time per graph of each and their ratio.
+/// the median wall time per graph of each, their ratio, and the CPU time per graph (this
+/// process is single-threaded here, so CPU time is what one core spends, waiting for the core
+/// excluded: the figure to read when the machine is shared).
 fn back_to_back(
     what: &str,
     model: &GatEncoder,
@@ -160,32 +162,56 @@ fn back_to_back(
     graphs: usize,
 ) {
     let reps = if graphs == 1 { 20 } else { 2 };
-    let time = |f: &dyn Fn()| {
+    let per_round = (reps * graphs) as f64;
+    let time = |f: &dyn Fn(), cpu: &mut f64| {
+        let c0 = cpu_seconds().unwrap_or(0.0);
         let t = Instant::now();
         for _ in 0..reps {
             f();
         }
-        t.elapsed().as_secs_f64() / (reps * graphs) as f64
+        let wall = t.elapsed().as_secs_f64() / per_round;
+        *cpu += cpu_seconds().unwrap_or(0.0) - c0;
+        wall
     };
+    let rounds = 31;
     let (mut old, mut new) = (Vec::new(), Vec::new());
-    for _ in 0..31 {
-        old.push(time(&|| {
-            black_box(model.forward(batch).unwrap());
-        }));
-        new.push(time(&|| {
-            black_box(fast.forward(batch).unwrap());
-        }));
+    let (mut old_cpu, mut new_cpu) = (0.0, 0.0);
+    for _ in 0..rounds {
+        old.push(time(
+            &|| {
+                black_box(model.forward(batch).unwrap());
+            },
+            &mut old_cpu,
+        ));
+        new.push(time(
+            &|| {
+                black_box(fast.forward(batch).unwrap());
+            },
+            &mut new_cpu,
+        ));
     }
     old.sort_by(f64::total_cmp);
     new.sort_by(f64::total_cmp);
-    let (o, n) = (old[15], new[15]);
+    let (o, n) = (old[rounds / 2], new[rounds / 2]);
+    let cpu = |total: f64| total * 1e3 / (per_round * rounds as f64);
     println!(
-        "back to back, {what}, one core: training forward {:.3} ms/graph, inference forward \
-         {:.3} ms/graph, ratio {:.2}",
+        "back to back, {what}, one core: training forward {:.3} ms/graph ({:.3} ms CPU), \
+         inference forward {:.3} ms/graph ({:.3} ms CPU), wall ratio {:.2}",
         o * 1e3,
+        cpu(old_cpu),
         n * 1e3,
+        cpu(new_cpu),
         o / n
     );
+}
+
+/// Process CPU time (user + system) from /proc/self/stat, in seconds (Linux).
+fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = fields.get(11)?.parse::<f64>().ok()? + fields.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0) // USER_HZ
 }
 
 fn main() {

@@ -525,6 +525,7 @@ fn attention_is_a_distribution_over_incoming_messages() {
 fn encoder_is_shareable_across_threads() {
     fn assert_send_sync<T: Send + Sync>() {}
     assert_send_sync::<GatEncoder>();
+    assert_send_sync::<t2g::encode::gat::GatInference>();
 }
 
 #[test]

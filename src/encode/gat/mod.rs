@@ -27,11 +27,15 @@
 //! gradients are those of PyG's formulation (checked against finite differences and a
 //! hand-computed layer in `tests/gat.rs`).
 //!
-//! Cost is dominated by streaming the weight matrices (single graph) and by the node
-//! projections (`N × 1.4 M` multiply-adds for the default, batched), so latency scales with
-//! `hidden`. `RAYON_NUM_THREADS=1 CANDLE_NUM_THREADS=1 cargo bench --bench gat` (bench profile, 2
-//! shared cores) measured, per 16-node/24-edge graph: default ≈2.6 ms alone, ≈1.65 ms each in a
-//! batch of 32; `hidden = 128` (987,776 parameters) ≈0.64 ms alone, ≈0.6 ms each batched.
+//! Speed: [`GatEncoder::inference`] snapshots the weights into [`GatInference`], an inference
+//! path with the same math (tested equal to [`GatEncoder::forward`] within 1e-5) and 30% of the
+//! multiply-adds (8 M instead of 27 M for a 16-node graph with 48 message edges), in a handful
+//! of operations. `cargo bench --bench gat` (one core, shipped checkpoint, 2 shared cores)
+//! measured per 16-node/24-edge graph, phrase vectors given: ≈0.55–0.95 ms from scene graph to
+//! embedding (0.66 ms of CPU time), ≈0.4–0.6 ms each in a batch of 32; the training forward
+//! ≈2.5–4.4 ms alone, ≈1.9–2.4 ms each batched (≈4× slower back to back). What remains is
+//! mostly the first layer's node projection (`N × 384 × 1032` multiply-adds) and streaming the
+//! last layer's 4 MB of weights once per batch.
 
 mod batch;
 mod config;

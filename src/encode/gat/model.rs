@@ -245,6 +245,9 @@ impl GatEncoder {
     }
 
     /// Graph embeddings `[num_graphs, out_dim]`, L2-normalised; rows of graphs without nodes are 0.
+    ///
+    /// This is the model's definition (training differentiates it); to embed many graphs with
+    /// fixed weights, [`GatEncoder::inference`] gives the same vectors about 4× faster.
     pub fn forward(&self, batch: &GraphTensors) -> Result<Tensor> {
         Ok(self.forward_impl(batch, None, false)?.0)
     }
