@@ -539,8 +539,9 @@ fn load_for_checks_feature_dimensions() {
 }
 
 /// Random scene graphs over a small vocabulary: 2–20 nodes, random edges (repeated pairs, so
-/// multi-edges, and nodes left without any edge), then a one-node graph, a graph whose only
-/// edge is a self-loop (dropped when packing) and an empty graph.
+/// multi-edges, and nodes left without any edge), then a graph with a triple edge and an
+/// isolated node, a one-node graph, a graph whose only edge is a self-loop (dropped when
+/// packing) and an empty graph.
 fn random_graphs(rng: &mut ChaCha8Rng, count: usize) -> Vec<SceneGraph> {
     const LABELS: [&str; 6] = ["building", "tree", "sign", "lamp", "bench", "church"];
     const RELS: [&str; 4] = ["left of", "right of", "behind", "next to"];
@@ -576,6 +577,18 @@ fn random_graphs(rng: &mut ChaCha8Rng, count: usize) -> Vec<SceneGraph> {
             SceneGraph { nodes, edges }
         })
         .collect();
+    graphs.push(graph(
+        vec![
+            node("a", "church", &["stone"]),
+            node("b", "tree", &[]),
+            node("c", "fence", &[]),
+        ],
+        &[
+            ("a", "b", "left of"),
+            ("a", "b", "left of"),
+            ("a", "b", "next to"),
+        ],
+    ));
     graphs.push(graph(vec![node("x", "bench", &["wooden"])], &[]));
     graphs.push(graph(vec![node("y", "tower", &[])], &[("y", "y", "above")]));
     graphs.push(SceneGraph::default());

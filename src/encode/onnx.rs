@@ -329,7 +329,7 @@ impl OnnxPhraseEncoder {
         &self.model_path
     }
 
-    /// How many tokens the model runs for `phrase`: [CLS] and [SEP] included, truncated at
+    /// How many tokens the model runs for `phrase`: `[CLS]` and `[SEP]` included, truncated at
     /// [`OnnxOptions::max_tokens`], never padded (`tokenizer.json` pads to 128; that is turned
     /// off, and each chunk is padded only to its own longest phrase).
     pub fn token_count(&self, phrase: &str) -> Result<usize, EncodeError> {

@@ -183,7 +183,10 @@ impl GatInference {
         let messages = Messages::new(batch);
         let edge_logits = self.edge_logits(batch, &messages)?;
 
-        let mut x = batch.node_features.to_dtype(DType::F32)?;
+        let mut x = batch
+            .node_features
+            .to_device(&Device::Cpu)?
+            .to_dtype(DType::F32)?;
         for (l, layer) in self.hidden.iter().enumerate() {
             x = self.hidden_layer(l, layer, &x, &messages, &edge_logits)?;
         }
@@ -220,6 +223,7 @@ impl GatInference {
         }
         let projected = batch
             .edge_features
+            .to_device(&Device::Cpu)?
             .to_dtype(DType::F32)?
             .matmul(&self.att_edge)?
             .flatten_all()?
