@@ -32,8 +32,8 @@
 //! multiply-adds (8 M instead of 27 M for a 16-node graph with 48 message edges), in a handful
 //! of operations. `cargo bench --bench gat` (one core, shipped checkpoint, 2 shared cores)
 //! measured per 16-node/24-edge graph, phrase vectors given: ≈0.55–0.95 ms from scene graph to
-//! embedding (0.66 ms of CPU time), ≈0.4–0.6 ms each in a batch of 32; the training forward
-//! ≈2.5–4.4 ms alone, ≈1.9–2.4 ms each batched (≈4× slower back to back). What remains is
+//! embedding (0.66–0.97 ms of CPU time), ≈0.4–0.6 ms each in a batch of 32; the training forward
+//! ≈2.3–4.4 ms alone, ≈1.9–2.4 ms each batched (≈4× slower back to back). What remains is
 //! mostly the first layer's node projection (`N × 384 × 1032` multiply-adds) and streaming the
 //! last layer's 4 MB of weights once per batch.
 
