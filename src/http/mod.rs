@@ -112,6 +112,7 @@ pub async fn serve(
         .with_graceful_shutdown(shutdown)
         .await;
     let _ = tokio::time::timeout(grace, service.imports.shutdown()).await;
+    let _ = tokio::time::timeout(grace, service.matches.flush()).await;
     service.store.close().await;
     result
 }

@@ -11,6 +11,7 @@ pub mod error;
 pub mod frames;
 pub mod imports;
 pub mod index;
+pub mod matches;
 pub mod models;
 pub mod places;
 pub mod query;
@@ -47,6 +48,7 @@ pub struct Service {
     /// Bounds CPU-bound work (parsing, GAT, search) to the cores there are.
     pub cpu: Semaphore,
     pub imports: imports::ImportRunner,
+    pub matches: matches::MatchLog,
     loaded: OnceLock<Loaded>,
     load_error: OnceLock<String>,
     started: Instant,
@@ -80,6 +82,7 @@ impl Service {
             0 => std::thread::available_parallelism().map_or(2, |n| n.get()),
             n => n,
         };
+        let matches = matches::MatchLog::start(store.clone());
         Ok(Arc::new(Self {
             store,
             builder,
@@ -90,6 +93,7 @@ impl Service {
                 .build()?,
             cpu: Semaphore::new(workers),
             imports: imports::ImportRunner::default(),
+            matches,
             loaded: OnceLock::new(),
             load_error: OnceLock::new(),
             started: Instant::now(),

@@ -11,7 +11,7 @@ use anyhow::Context;
 use sha2::{Digest, Sha256};
 use tokio::runtime::Handle;
 
-use crate::encode::gat::{EncoderFeatures, GatEncoder, PhraseFeatures};
+use crate::encode::gat::{EncoderFeatures, GatEncoder, GatInference, PhraseFeatures};
 use crate::encode::{CachedEncoder, EncodeError, OnnxPhraseEncoder, PhraseEncoder};
 use crate::graph::SceneGraph;
 use crate::service::config::ModelsConfig;
@@ -88,6 +88,8 @@ pub type Features = EncoderFeatures<CachedEncoder<StoreBackedEncoder>>;
 pub struct Models {
     pub features: Features,
     pub gat: GatEncoder,
+    /// The GAT's inference path (folded attention, same weights and embeddings).
+    pub inference: GatInference,
     /// Keys stored embeddings: the encoder id and a digest of the GAT weights.
     pub model_id: String,
 }
@@ -115,9 +117,11 @@ impl Models {
         let gat = GatEncoder::load_for(&config.gat_dir, &features)
             .with_context(|| format!("GAT checkpoint {}", config.gat_dir.display()))?;
         let model_id = model_id(&config.gat_dir, features.id())?;
+        let inference = gat.inference()?;
         Ok(Self {
             features,
             gat,
+            inference,
             model_id,
         })
     }
@@ -130,7 +134,7 @@ impl Models {
     pub fn embed(&self, graphs: &[SceneGraph]) -> anyhow::Result<Vec<Vec<f32>>> {
         let mut out = Vec::with_capacity(graphs.len());
         for chunk in graphs.chunks(64) {
-            out.extend(self.gat.embed(chunk, &self.features)?);
+            out.extend(self.inference.embed(chunk, &self.features)?);
         }
         Ok(out)
     }

@@ -11,7 +11,6 @@ use super::Service;
 use super::api::{CandidateOut, FrameIn, MatchedNode, QueryIn, QueryOut, Timings};
 use super::error::ServiceError;
 use super::frames::FrameTimings;
-use crate::encode::cosine;
 use crate::graph::stats::stats;
 use crate::graph::{Node, SceneGraph};
 use crate::search::alpha::{AlphaChoice, AlphaStrategy};
@@ -147,30 +146,39 @@ impl Service {
         let explain_ms = ms(explain_started);
 
         let request_json = serde_json::to_value(redacted(&input)).unwrap_or_default();
-        let matches: Vec<NewMatch> = explained
-            .iter()
-            .map(|(_, m)| {
-                Ok(NewMatch {
-                    id: m.match_id.clone(),
-                    place_id: m.place.id,
-                    rank: m.rank as i64,
-                    explanation: serde_json::to_value(m).map_err(ServiceError::internal)?,
-                })
-            })
-            .collect::<Result<_, ServiceError>>()?;
-        self.store
-            .put_query_matches(
-                &NewQuery {
+        let mut matches = Vec::with_capacity(explained.len());
+        let mut kept = Vec::with_capacity(explained.len());
+        for (_, m) in &explained {
+            let mut explanation = serde_json::to_value(m).map_err(ServiceError::internal)?;
+            // The query graph is stored once, with the query.
+            if let Some(map) = explanation.as_object_mut() {
+                map.remove("query_graph");
+            }
+            matches.push(NewMatch {
+                id: m.match_id.clone(),
+                place_id: m.place.id,
+                rank: m.rank as i64,
+                explanation,
+            });
+        }
+        let (candidates, stored): (Vec<CandidateOut>, Vec<MatchExplanation>) =
+            explained.into_iter().unzip();
+        for m in stored {
+            kept.push(Arc::new(m));
+        }
+        self.matches
+            .record(
+                NewQuery {
                     id: query_id.clone(),
                     request_json,
                     query_graph: serde_json::to_value(&query_graph)
                         .map_err(ServiceError::internal)?,
                 },
-                &matches,
+                matches,
+                kept,
             )
-            .await?;
+            .await;
 
-        let candidates = explained.into_iter().map(|(c, _)| c).collect();
         let timings = Timings {
             caption_ms: ms_of(frame_timings.caption),
             parse_ms,
@@ -273,18 +281,25 @@ impl Service {
             .phrases(&refs)
             .map_err(|e| ServiceError::Internal(format!("phrase vectors: {e:#}")))?;
         let by_phrase: HashMap<&str, &Vec<f32>> = refs.iter().copied().zip(&vectors).collect();
-        let similarity = |a: &Node, b: &Node| -> f64 {
-            match (
-                by_phrase.get(a.phrase().as_str()),
-                by_phrase.get(b.phrase().as_str()),
-            ) {
-                (Some(x), Some(y)) => f64::from(cosine(x, y)),
-                _ => 0.0,
-            }
-        };
         let options = ExplainOptions::default();
         let mut out = Vec::with_capacity(hits.len());
+        let vectors_of = |g: &SceneGraph| -> HashMap<String, &Vec<f32>> {
+            g.nodes
+                .iter()
+                .filter_map(|n| Some((n.id.clone(), *by_phrase.get(n.phrase().as_str())?)))
+                .collect()
+        };
+        let query_vectors = vectors_of(query_graph);
         for (rank, (hit, place_graph)) in hits.into_iter().zip(place_graphs).enumerate() {
+            let place_vectors = vectors_of(&place_graph);
+            // `explain` passes (query node, place node); vectors are L2-normalised, so the
+            // cosine is their dot product.
+            let similarity = |q: &Node, p: &Node| -> f64 {
+                match (query_vectors.get(&q.id), place_vectors.get(&p.id)) {
+                    (Some(x), Some(y)) => f64::from(crate::search::dense::dot(x, y)),
+                    _ => 0.0,
+                }
+            };
             let explanation = explain(
                 query_graph,
                 &place_graph,
@@ -337,12 +352,19 @@ impl Service {
 
     /// `GET /explain/{match_id}`.
     pub async fn explanation(&self, match_id: &str) -> Result<MatchExplanation, ServiceError> {
+        if let Some(recent) = self.matches.recent(match_id) {
+            return Ok((*recent).clone());
+        }
         let Some(stored) = self.store.get_match(match_id).await? else {
             return Err(ServiceError::NotFound(format!(
                 "no match {match_id:?} (matches are kept for retention.matches_hours)"
             )));
         };
-        serde_json::from_value(stored.explanation)
+        let mut value = stored.explanation;
+        if let Some(map) = value.as_object_mut() {
+            map.insert("query_graph".into(), stored.query_graph);
+        }
+        serde_json::from_value(value)
             .map_err(|e| ServiceError::Internal(format!("stored explanation {match_id}: {e}")))
     }
 }
