@@ -262,6 +262,10 @@ impl Service {
             .zip(prepared.iter().map(|p| p.new.clone()))
             .collect();
         errors.sort_unstable();
+        if self.imports.is_cancelled(&job.id) {
+            // Cancelled while this batch was being built: it is not committed.
+            return Ok(());
+        }
         let ids = self
             .store
             .upsert_places_for_job(&job.id, &rows, &errors, last_line)
