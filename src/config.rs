@@ -94,10 +94,14 @@ impl Config {
     /// Load defaults < file < environment. An explicit `path` must exist; without one,
     /// `config/default.toml` is read if present.
     pub fn load(path: Option<&Path>) -> Result<Self, ConfigError> {
-        // T2G_CONFIG (the file itself) and T2G_LOG (the log filter) are not config keys.
+        // Every setting lives in a section, so a configuration variable always has a `__`
+        // (T2G_GRAPH__MERGE_THRESHOLD). Others (T2G_CONFIG, the file itself; T2G_LOG, the log
+        // filter; a script's T2G_PORT) are not configuration and are left alone.
         Self::load_with_env(
             path,
-            Env::prefixed("T2G_").ignore(&["config", "log"]).split("__"),
+            Env::prefixed("T2G_")
+                .filter(|key| key.as_str().contains("__"))
+                .split("__"),
         )
     }
 
@@ -211,6 +215,21 @@ mod tests {
             Config::load(Some(Path::new("/nonexistent/t2g.toml"))),
             Err(ConfigError::Missing(_))
         ));
+    }
+
+    #[test]
+    fn environment_variables_outside_sections_are_not_configuration() {
+        figment::Jail::expect_with(|jail| {
+            jail.set_env("T2G_PORT", "9000");
+            jail.set_env("T2G_LOG", "debug");
+            jail.set_env("T2G_SERVER__ADDR", "0.0.0.0:9000");
+            let config = Config::load(None).expect("stray T2G_ variables are ignored");
+            assert_eq!(config.server.addr, "0.0.0.0:9000");
+            jail.set_env("T2G_SERVER__PORT", "9000");
+            let err = Config::load(None).unwrap_err();
+            assert!(err.to_string().contains("port"), "{err}");
+            Ok(())
+        });
     }
 
     #[test]

@@ -52,7 +52,12 @@ pub async fn require_key(
     request: Request,
     next: Next,
 ) -> Response {
-    let auth = &service.config.auth;
+    // An empty key (e.g. `T2G_AUTH__ADMIN_KEY=` in a compose file) means no key.
+    let configured = |k: &Option<String>| k.clone().filter(|k| !k.trim().is_empty());
+    let (read_key, admin_key) = (
+        configured(&service.config.auth.read_key),
+        configured(&service.config.auth.admin_key),
+    );
     let key = presented(&request);
     let is = |configured: &Option<String>| match (configured, key) {
         (Some(c), Some(k)) => same(c, k),
@@ -60,15 +65,15 @@ pub async fn require_key(
     };
     let allowed = match needs(request.method(), request.uri().path()) {
         Needs::Nothing => Ok(()),
-        Needs::Read => match &auth.read_key {
+        Needs::Read => match &read_key {
             None => Ok(()),
-            Some(_) if is(&auth.read_key) || is(&auth.admin_key) => Ok(()),
+            Some(_) if is(&read_key) || is(&admin_key) => Ok(()),
             Some(_) => Err(ServiceError::Unauthorized),
         },
-        Needs::Admin => match &auth.admin_key {
+        Needs::Admin => match &admin_key {
             None => Ok(()),
-            Some(_) if is(&auth.admin_key) => Ok(()),
-            Some(_) if key.is_some() && is(&auth.read_key) => Err(ServiceError::Forbidden(
+            Some(_) if is(&admin_key) => Ok(()),
+            Some(_) if key.is_some() && is(&read_key) => Err(ServiceError::Forbidden(
                 "write: the read key cannot change places or imports",
             )),
             Some(_) => Err(ServiceError::Unauthorized),
