@@ -28,4 +28,4 @@ pub use explain::{SharedFeature, shared_features};
 pub use feature_map::SpFeatureMap;
 pub use graph::KernelGraph;
 pub use key::{labelled_key, unlabelled_key};
-pub use similarity::{sp_kernel, sp_kernel_batch, sp_kernel_batch_into, sp_kernel_raw};
+pub use similarity::{SpQuery, sp_kernel, sp_kernel_batch, sp_kernel_batch_into, sp_kernel_raw};

@@ -46,8 +46,36 @@ pub fn sp_kernel_batch_into(query: &SpFeatureMap, candidates: &[SpFeatureMap], o
     }));
 }
 
+/// A query feature map prepared for scoring many candidates one at a time (the ranking
+/// engine's rescoring): bit-identical to [`SpFeatureMap::dot`], as in [`sp_kernel_batch`].
+#[derive(Debug, Clone)]
+pub struct SpQuery {
+    table: Option<QueryTable>,
+}
+
+impl SpQuery {
+    pub fn new(query: &SpFeatureMap) -> Self {
+        Self {
+            table: (!query.is_empty()).then(|| QueryTable::new(query.entries())),
+        }
+    }
+
+    /// The normalised kernel of the query and `candidate`.
+    pub fn dot(&self, candidate: &SpFeatureMap) -> f64 {
+        let Some(table) = &self.table else {
+            return 0.0;
+        };
+        let mut sum = 0.0;
+        for &(k, w) in candidate.entries() {
+            sum += table.get(k) * w;
+        }
+        sum.min(1.0)
+    }
+}
+
 /// Open-addressing (linear probing) map from feature key to query weight. An empty slot
 /// has weight 0 (real weights are > 0).
+#[derive(Debug, Clone)]
 struct QueryTable {
     slots: Vec<(u64, f64)>,
     mask: usize,

@@ -22,7 +22,7 @@ use super::geo::{GeoEvidence, GeoPrior};
 use super::lexical::{LexicalIndex, LexicalQuery, TermCounts};
 use crate::graph::SceneGraph;
 use crate::graph::tfidf::TfidfOptions;
-use crate::kernel::SpFeatureMap;
+use crate::kernel::{SpFeatureMap, SpQuery};
 use crate::traversal::Location;
 
 #[derive(Debug, Error, PartialEq)]
@@ -349,13 +349,23 @@ impl Engine {
         lq: &LexicalQuery,
         slot: usize,
     ) -> Result<ScoreBreakdown, EngineError> {
+        self.breakdown_with(query, lq, &SpQuery::new(&query.sp), slot)
+    }
+
+    fn breakdown_with(
+        &self,
+        query: &EngineQuery,
+        lq: &LexicalQuery,
+        spq: &SpQuery,
+        slot: usize,
+    ) -> Result<ScoreBreakdown, EngineError> {
         let semantic = self.dense.cosine(&query.embedding, slot);
         let lexical = if self.config.lexical_weight > 0.0 {
             self.lexical.score(lq, slot)
         } else {
             0.0
         };
-        let structural = query.sp.dot(&self.sp[slot]);
+        let structural = spq.dot(&self.sp[slot]);
         Ok(ScoreBreakdown::fused(
             semantic,
             lexical,
@@ -397,6 +407,7 @@ impl Engine {
             });
         }
         let lq = self.lexical.query(&query.terms);
+        let spq = SpQuery::new(&query.sp);
         let restricted =
             filter.traversal.is_some() || filter.geo.as_ref().is_some_and(|g| g.restricts());
         let exhaustive = match mode {
@@ -410,7 +421,7 @@ impl Engine {
         let mut top = TopK::new(k);
         let mut scored = 0;
         let mut consider = |slot: usize, top: &mut TopK| -> Result<(), EngineError> {
-            if let Some(hit) = self.hit(query, &lq, slot, filter)? {
+            if let Some(hit) = self.hit(query, &lq, &spq, slot, filter)? {
                 scored += 1;
                 top.push(slot, hit);
             }
@@ -466,27 +477,37 @@ impl Engine {
             mode: if exhaustive { "exact" } else { "fast" },
             scored,
         };
-        Ok((top.into_sorted(), stats))
+        let hits = top
+            .into_sorted()
+            .into_iter()
+            .map(|(slot, s)| Hit {
+                meta: self.metas[slot].clone(),
+                score: s.score,
+                breakdown: s.breakdown,
+                geo: s.geo,
+            })
+            .collect();
+        Ok((hits, stats))
     }
 
     fn hit(
         &self,
         query: &EngineQuery,
         lq: &LexicalQuery,
+        spq: &SpQuery,
         slot: usize,
         filter: &SearchFilter,
-    ) -> Result<Option<Hit>, EngineError> {
+    ) -> Result<Option<Scored>, EngineError> {
         let Some(distance) = self.admits(slot, filter) else {
             return Ok(None);
         };
-        let breakdown = self.breakdown(query, lq, slot)?;
+        let breakdown = self.breakdown_with(query, lq, spq, slot)?;
         let geo = match (&filter.geo, distance) {
             (Some(g), Some(d)) => g.evidence(d),
             _ => None,
         };
         let score = breakdown.final_score + geo.as_ref().map_or(0.0, |g| g.part);
-        Ok(Some(Hit {
-            meta: self.metas[slot].clone(),
+        Ok(Some(Scored {
             score,
             breakdown,
             geo,
@@ -506,9 +527,16 @@ struct TopK {
     heap: std::collections::BinaryHeap<Ranked>,
 }
 
+/// A place's exact score before its metadata is attached (only the final k are).
+struct Scored {
+    score: f64,
+    breakdown: ScoreBreakdown,
+    geo: Option<GeoEvidence>,
+}
+
 struct Ranked {
     slot: usize,
-    hit: Hit,
+    hit: Scored,
 }
 
 impl Ranked {
@@ -552,7 +580,7 @@ impl TopK {
         self.heap.len() < self.k || self.heap.peek().is_some_and(|w| bound >= w.hit.score)
     }
 
-    fn push(&mut self, slot: usize, hit: Hit) {
+    fn push(&mut self, slot: usize, hit: Scored) {
         if self.k == 0 {
             return;
         }
@@ -562,12 +590,12 @@ impl TopK {
         }
     }
 
-    fn into_sorted(self) -> Vec<Hit> {
+    fn into_sorted(self) -> Vec<(usize, Scored)> {
         // `into_sorted_vec` is ascending in `Ord`, i.e. best first under the reversed order.
         self.heap
             .into_sorted_vec()
             .into_iter()
-            .map(|r| r.hit)
+            .map(|r| (r.slot, r.hit))
             .collect()
     }
 }
