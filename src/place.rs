@@ -91,11 +91,14 @@ impl PlaceBuilder {
         Ok(self.parser.parse_with(text, self.normalize))
     }
 
-    /// Validate then normalise a client-supplied graph.
+    /// Validate then normalise a client-supplied graph; the normalised graph is within the
+    /// limits too (lower-casing can lengthen text: "İ" becomes "i̇", two chars).
     pub fn accept_graph(&self, index: usize, graph: &SceneGraph) -> Result<SceneGraph, PlaceError> {
-        validate(graph, &self.limits)
-            .map_err(|source| PlaceError::InvalidGraph { index, source })?;
-        Ok(normalize(graph, &self.vocabulary, self.normalize))
+        let invalid = |source| PlaceError::InvalidGraph { index, source };
+        validate(graph, &self.limits).map_err(invalid)?;
+        let normalised = normalize(graph, &self.vocabulary, self.normalize);
+        validate(&normalised, &self.limits).map_err(invalid)?;
+        Ok(normalised)
     }
 
     /// The normalised graph of one frame.
@@ -254,5 +257,33 @@ mod tests {
             Err(PlaceError::TextTooLong { limit: 8192, .. })
         ));
         assert_eq!(builder.build(&[]), Err(PlaceError::NoFrames));
+    }
+
+    /// Found by `tests/fuzz_graph_json.rs`: a 64-char label "İİ…" is valid, but lower-cases
+    /// to 128 chars; the frame used to be accepted and the merge then failed as
+    /// `InvalidPlace`. The frame is now refused, naming it.
+    #[test]
+    fn refuses_a_graph_whose_normalised_form_is_over_the_limits() {
+        let builder = PlaceBuilder::from_config(&Config::default()).expect("builder");
+        let label = "İ".repeat(64);
+        let graph = SceneGraph::from_parts(&[("1", &label, &[])], &[]);
+        assert_eq!(validate(&graph, &GraphLimits::default()), Ok(()));
+        let err = builder.accept_graph(0, &graph).unwrap_err();
+        assert!(matches!(
+            err,
+            PlaceError::InvalidGraph {
+                index: 0,
+                source: GraphError::TooLong {
+                    field: "label",
+                    actual: 128,
+                    ..
+                }
+            }
+        ));
+        let frames = [FrameInput::Graph { id: None, graph }];
+        assert!(matches!(
+            builder.build(&frames),
+            Err(PlaceError::InvalidGraph { index: 0, .. })
+        ));
     }
 }

@@ -164,8 +164,17 @@ impl Vocabulary {
     /// Singularise the head (last word) of a phrase: "palm trees" → "palm tree".
     pub fn singular_phrase(&self, phrase: &str) -> String {
         match phrase.rsplit_once(' ') {
-            Some((modifiers, head)) => format!("{modifiers} {}", self.singular_word(head)),
-            None => self.singular_word(phrase),
+            Some((modifiers, head)) => format!("{modifiers} {}", self.singular_head(head)),
+            None => self.singular_head(phrase),
+        }
+    }
+
+    /// The head of a label: irregular plurals ("men") first, then [`Self::singular_word`].
+    /// Only labels: free text such as signage ("Men's Wearhouse") is left alone.
+    fn singular_head(&self, word: &str) -> String {
+        match IRREGULAR_PLURALS.iter().find(|(plural, _)| *plural == word) {
+            Some(&(_, singular)) => singular.to_string(),
+            None => self.singular_word(word),
         }
     }
 
@@ -232,6 +241,20 @@ impl Vocabulary {
     }
 }
 
+/// Plurals that do not end in "s" (so [`Vocabulary::singular_word`] would keep them): the
+/// label of "two men" must be `man`, a transient label, as "two pedestrians" gives
+/// `pedestrian`.
+const IRREGULAR_PLURALS: [(&str, &str); 8] = [
+    ("men", "man"),
+    ("women", "woman"),
+    ("children", "child"),
+    ("feet", "foot"),
+    ("teeth", "tooth"),
+    ("geese", "goose"),
+    ("mice", "mouse"),
+    ("oxen", "ox"),
+];
+
 /// Lower-case, trim and collapse inner whitespace.
 pub fn squash(text: &str) -> String {
     text.split_whitespace()
@@ -285,5 +308,21 @@ mod tests {
         assert!(!v.is_transient_label("building"));
         assert!(v.mentions_transient("filled with cars"));
         assert!(!v.mentions_transient("red brick"));
+    }
+
+    /// Found by `tests/fuzz_parser.rs` (`traffic_alone_is_empty`): "a car above a men" kept
+    /// a `men` node; irregular plurals were neither singular nor recognised as transient.
+    #[test]
+    fn irregular_plurals_are_singular_and_transient() {
+        let v = Vocabulary::builtin();
+        assert_eq!(v.canonical_label("Men"), "man");
+        assert_eq!(v.canonical_label("women"), "woman");
+        assert_eq!(v.canonical_label("children"), "child");
+        assert_eq!(v.canonical_label("geese"), "goose");
+        assert!(v.is_transient_label(&v.canonical_label("men")));
+        assert!(v.is_transient_label(&v.canonical_label("young women")));
+        // Free text is not touched: signage such as "Men's Wearhouse" stays.
+        assert_eq!(v.singular_word("men"), "men");
+        assert!(!v.mentions_transient("\"Men's Wearhouse\""));
     }
 }

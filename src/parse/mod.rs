@@ -47,7 +47,7 @@
 //!   only the parking lot.
 //!
 //! * A description whose every object is transient ("a white van, a black SUV, a man walking")
-//!   yields one `road` node: traffic implies a road, and every frame keeps a node.
+//!   yields an empty graph: no node is invented for traffic.
 //!
 //! Output is normalised and renumbered "1", "2", ... in order of mention, at most 256 nodes.
 

@@ -175,3 +175,33 @@ fn long_random_input_is_capped_and_fast_enough() {
     );
     assert!(started.elapsed().as_secs() < 10, "parse must stay linear");
 }
+
+/// Found by `tests/fuzz_parser.rs`: irregular plurals of people were kept as objects.
+#[test]
+fn irregular_plurals_of_people_vanish() {
+    assert_eq!(labels(&parse("a car above a men")), Vec::<&str>::new());
+    assert_eq!(labels(&parse("Two men walking past a shop.")), vec!["shop"]);
+    // Signage keeps its text.
+    let g = parse("A store called \"Men's Wearhouse\"");
+    assert_eq!(g.nodes[0].attributes, vec!["\"Men's Wearhouse\""]);
+    assert_eq!(
+        labels(&parse(
+            "Two women and three children standing near a bench."
+        )),
+        vec!["bench"]
+    );
+}
+
+/// Found by `tests/fuzz_parser.rs`: the verb of "towers over" was read as the noun "tower".
+#[test]
+fn relation_phrase_starting_with_a_noun_is_a_relation() {
+    let g = parse("A skyscraper towers over a park.");
+    assert_eq!(labels(&g), vec!["skyscraper", "park"]);
+    assert_eq!(edges(&g), vec![e("1", "2", "above")]);
+    assert!(parse("a car towers over a car").nodes.is_empty());
+    // A plain noun still works.
+    assert_eq!(
+        labels(&parse("Two towers next to a park.")),
+        vec!["tower", "park"]
+    );
+}

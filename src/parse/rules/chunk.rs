@@ -197,6 +197,8 @@ impl Context<'_> {
             if let Some(k) = self
                 .nouns
                 .match_at_plural(toks, i, |x| self.vocab.singular_word(x))
+                // "a skyscraper towers over a park": a longer relation phrase wins.
+                && !(started && self.relations.match_at(toks, i).is_some_and(|r| r > k))
             {
                 let words: Vec<&str> = toks[i..i + k].iter().map(|t| t.lower.as_str()).collect();
                 let text: Vec<&str> = toks[i..i + k].iter().map(|t| t.text.as_str()).collect();
