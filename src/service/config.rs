@@ -80,7 +80,7 @@ pub struct ModelsConfig {
     pub encoder_dir: PathBuf,
     /// ONNX Runtime shared library; unset = `$ORT_DYLIB_PATH`, else inside `encoder_dir`.
     pub ort_dylib: Option<PathBuf>,
-    /// Intra-op threads of the phrase encoder.
+    /// Intra-op threads of the phrase encoder (1: requests already run in parallel).
     pub encoder_threads: usize,
     /// The trained GAT checkpoint.
     pub gat_dir: PathBuf,
@@ -93,7 +93,7 @@ impl Default for ModelsConfig {
         Self {
             encoder_dir: PathBuf::from(crate::encode::DEFAULT_MODELS_DIR),
             ort_dylib: None,
-            encoder_threads: 2,
+            encoder_threads: 1,
             gat_dir: PathBuf::from("models/gat"),
             phrase_cache_capacity: 200_000,
         }
