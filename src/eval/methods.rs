@@ -40,14 +40,9 @@ pub fn raw_tfidf(database: &Side, queries: &Side, options: TfidfOptions) -> Scor
     tfidf_scores(&database.raw_texts(), &queries.raw_texts(), options)
 }
 
-/// The text of a place graph: its node phrases, which carry no transient object.
-pub fn graph_text(g: &SceneGraph) -> String {
-    g.nodes
-        .iter()
-        .map(|n| n.phrase())
-        .collect::<Vec<_>>()
-        .join(" . ")
-}
+/// The text of a place graph: its node phrases (shared with the ranking engine's lexical
+/// index, so evaluation and service tokenise alike).
+pub use crate::search::lexical::graph_text;
 
 /// TF-IDF over the node phrases of the merged place graphs.
 pub fn graph_tfidf(database: &Side, queries: &Side, options: TfidfOptions) -> ScoreMatrix {

@@ -169,8 +169,13 @@ impl TfidfModel {
 /// Cosine similarity of two L2-normalised rows (their dot product); 0 if either is zero.
 /// Symmetric bit for bit: the products are summed in term-index order.
 pub fn cosine(a: &SparseVec, b: &SparseVec) -> f64 {
+    sparse_dot(&a.entries, &b.entries)
+}
+
+/// Dot product of two sparse vectors given as `(index, weight)` sorted by index, summed in
+/// index order.
+pub fn sparse_dot<I: Ord + Copy>(a: &[(I, f64)], b: &[(I, f64)]) -> f64 {
     let (mut i, mut j, mut dot) = (0, 0, 0.0);
-    let (a, b) = (&a.entries, &b.entries);
     while i < a.len() && j < b.len() {
         match a[i].0.cmp(&b[j].0) {
             std::cmp::Ordering::Less => i += 1,

@@ -10,7 +10,7 @@
 use std::collections::HashMap;
 
 use crate::graph::SceneGraph;
-use crate::graph::tfidf::{TfidfOptions, analyze};
+use crate::graph::tfidf::{TfidfOptions, analyze, sparse_dot};
 
 /// The text a place contributes to lexical matching: its node phrases (attributes + label),
 /// which carry signage text and, after normalisation, no transient object.
@@ -254,22 +254,6 @@ fn weigh(counts: &[(u32, u32)], idf: &[f64], sublinear: bool) -> Vec<(u32, f64)>
         }
     }
     row
-}
-
-fn sparse_dot(a: &[(u32, f64)], b: &[(u32, f64)]) -> f64 {
-    let (mut i, mut j, mut dot) = (0, 0, 0.0);
-    while i < a.len() && j < b.len() {
-        match a[i].0.cmp(&b[j].0) {
-            std::cmp::Ordering::Less => i += 1,
-            std::cmp::Ordering::Greater => j += 1,
-            std::cmp::Ordering::Equal => {
-                dot += a[i].1 * b[j].1;
-                i += 1;
-                j += 1;
-            }
-        }
-    }
-    dot
 }
 
 #[cfg(test)]
