@@ -280,6 +280,7 @@ async fn every_error_is_problem_json_with_the_right_status() {
     let app = TestApp::spawn(dir.path(), |c| {
         c.limits.max_frames = 3;
         c.limits.max_body_bytes = 64 * 1024;
+        c.limits.max_import_line_bytes = 1024;
     })
     .await;
     let send = |method: reqwest::Method, path: &str, ct: Option<&str>, body: String| {
@@ -320,6 +321,7 @@ async fn every_error_is_problem_json_with_the_right_status() {
         (reqwest::Method::DELETE, "/imports/nope", None, String::new(), 404),
         (reqwest::Method::POST, "/imports", Some("application/json"), "{}".into(), 415),
         (reqwest::Method::POST, "/imports", Some("application/x-ndjson"), String::new(), 422),
+        (reqwest::Method::POST, "/imports", Some("application/x-ndjson"), format!("{{}}\n{}\n", "x".repeat(2000)), 413),
         (reqwest::Method::GET, "/no/such/route", None, String::new(), 404),
         (reqwest::Method::PUT, "/queries", json, "{}".into(), 405),
     ];

@@ -86,7 +86,8 @@ impl Service {
             .await
             .map_err(ServiceError::internal)?;
         let limit = self.config.limits.max_import_bytes;
-        let (mut size, mut lines, mut last) = (0u64, 0i64, b'\n');
+        let max_line = self.config.limits.max_import_line_bytes;
+        let (mut size, mut lines, mut last, mut line_len) = (0u64, 0i64, b'\n', 0usize);
         let result: Result<(), ServiceError> = async {
             while let Some(chunk) = body.next().await {
                 let chunk = chunk.map_err(|e| ServiceError::BadRequest(format!("upload: {e}")))?;
@@ -96,7 +97,22 @@ impl Service {
                         "import: more than limits.max_import_bytes = {limit}"
                     )));
                 }
-                lines += chunk.iter().filter(|&&b| b == b'\n').count() as i64;
+                // Lines are read whole when the job runs: refuse one that would not fit
+                // now, while the client is still there to hear it.
+                for &b in chunk.iter() {
+                    if b == b'\n' {
+                        lines += 1;
+                        line_len = 0;
+                    } else {
+                        line_len += 1;
+                        if line_len > max_line {
+                            return Err(ServiceError::TooLarge(format!(
+                                "import line {}: more than limits.max_import_line_bytes = {max_line}",
+                                lines + 1
+                            )));
+                        }
+                    }
+                }
                 if let Some(&b) = chunk.last() {
                     last = b;
                 }
