@@ -105,6 +105,12 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn bench(c: &mut Criterion) {
+    // `cargo test --all-targets` runs benches as smoke tests, in the debug profile: building
+    // a 100k-place index there would take most of an hour. Only `cargo bench` measures.
+    if !std::env::args().any(|a| a == "--bench") {
+        eprintln!("search bench: not run as a test (use cargo bench --bench search)");
+        return;
+    }
     let Some(data) = load() else {
         return;
     };
