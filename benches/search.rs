@@ -25,6 +25,7 @@ const DATA: &str = "../shared/data/street360loc";
 
 struct Data {
     db_graphs: Vec<SceneGraph>,
+    db_views: Vec<Vec<SceneGraph>>,
     db_embeddings: Vec<Vec<f32>>,
     db_locations: Vec<Location>,
     queries: Vec<EngineQuery>,
@@ -52,15 +53,18 @@ fn load() -> Option<Data> {
             .graphs
             .iter()
             .zip(q_embeddings)
-            .map(|(g, e)| EngineQuery::new(g, e, alpha, true))
+            .zip(&queries.frame_graphs)
+            .map(|((g, e), views)| EngineQuery::new(g, e, alpha, true).with_views(views))
             .collect(),
         db_graphs: database.graphs,
+        db_views: database.frame_graphs,
         db_embeddings,
     })
 }
 
-/// `n` places: copies of the database places, each with embedding noise, one object
-/// dropped (with its relations) and a location moved by up to ~50 m.
+/// `n` places: copies of the database places (with their views), each with embedding
+/// noise, one object dropped from the place graph (with its relations) and a location moved
+/// by up to ~50 m.
 fn synthetic(data: &Data, n: usize, seed: u64) -> Vec<IndexedPlace> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     (0..n)
@@ -95,6 +99,7 @@ fn synthetic(data: &Data, n: usize, seed: u64) -> Vec<IndexedPlace> {
                 embedding,
                 true,
             )
+            .with_views(&data.db_views[src])
         })
         .collect()
 }
@@ -127,6 +132,8 @@ fn bench(c: &mut Criterion) {
         let f = SearchFilter::default();
         let mut identical = 0;
         let mut scored = Vec::new();
+        let mut survivors = Vec::new();
+        let mut visited = Vec::new();
         let mut fast_ms = Vec::new();
         let mut exact_ms = Vec::new();
         for q in &data.queries {
@@ -137,6 +144,8 @@ fn bench(c: &mut Criterion) {
             let (fast, s) = engine.search(q, 10, SearchMode::Fast, &f).expect("fast");
             fast_ms.push(t.elapsed().as_secs_f64() * 1e3);
             scored.push(s.scored as f64);
+            survivors.push(s.survivors as f64);
+            visited.push(s.postings_visited as f64);
             if exact
                 .iter()
                 .map(|h| h.meta.id)
@@ -149,11 +158,14 @@ fn bench(c: &mut Criterion) {
         eprintln!(
             "search bench: {n} places, build {build_s:.1} s, {} B/place; fast vs exact top-10 \
              identical for {identical}/{} queries ({:.1}%); median places scored in fast mode \
-             {:.0}; single-pass medians fast {:.3} ms, exact {:.3} ms",
+             {:.0} (max-score survivors {:.0}, postings walked {:.0}); single-pass medians \
+             fast {:.3} ms, exact {:.3} ms",
             stats.bytes_per_place,
             data.queries.len(),
             100.0 * identical as f64 / data.queries.len() as f64,
             median(scored),
+            median(survivors),
+            median(visited),
             median(fast_ms),
             median(exact_ms),
         );

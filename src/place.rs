@@ -113,6 +113,14 @@ impl PlaceBuilder {
 
     /// Merge the frames of one place into its canonical place graph.
     pub fn build(&self, frames: &[FrameInput]) -> Result<SceneGraph, PlaceError> {
+        self.build_with_frames(frames).map(|(place, _)| place)
+    }
+
+    /// [`build`](Self::build), also returning each frame's own graph in input order.
+    pub fn build_with_frames(
+        &self,
+        frames: &[FrameInput],
+    ) -> Result<(SceneGraph, Vec<SceneGraph>), PlaceError> {
         if frames.is_empty() {
             return Err(PlaceError::NoFrames);
         }
@@ -133,7 +141,7 @@ impl PlaceBuilder {
             ..self.limits
         };
         validate(&place, &place_limits).map_err(PlaceError::InvalidPlace)?;
-        Ok(place)
+        Ok((place, built.into_iter().map(|f| f.graph).collect()))
     }
 }
 

@@ -350,3 +350,105 @@ fn bad_embeddings_are_errors() {
     );
     let _ = TfidfOptions::default();
 }
+
+/// Three views per place (the place graph stays independent of them: the engine does not care
+/// how it was merged).
+fn views_of(w: &World, seed: u64) -> Vec<Vec<SceneGraph>> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..w.graphs.len())
+        .map(|_| (0..3).map(|_| graph(&mut rng)).collect())
+        .collect()
+}
+
+/// The view-aligned lexical score computed without the engine: per view position a TF-IDF
+/// fitted on that position's frames, the mean over the query's views.
+fn brute_force_views(views: &[Vec<SceneGraph>], q: &[SceneGraph]) -> Vec<f64> {
+    let mut out = vec![0.0; views.len()];
+    for (i, qv) in q.iter().enumerate() {
+        let docs: Vec<String> = views.iter().map(|v| graph_text(&v[i])).collect();
+        let (model, rows) = TfidfModel::fit_transform(&docs, lexical_options());
+        let qt = model.transform(&graph_text(qv));
+        for (o, row) in out.iter_mut().zip(&rows) {
+            *o += cosine(&qt, row) / q.len() as f64;
+        }
+    }
+    out
+}
+
+#[test]
+fn views_enter_the_lexical_score_side_by_side() {
+    let w = world(400, 11);
+    let views = views_of(&w, 12);
+    let mu = 0.5;
+    let cfg = SearchConfig {
+        view_weight: mu,
+        ..config(0.7)
+    };
+    let indexed: Vec<IndexedPlace> = places(&w)
+        .into_iter()
+        .zip(&views)
+        .map(|(p, v)| p.with_views(v))
+        .collect();
+    let engine = Engine::build(cfg, DIM, true, indexed).expect("build");
+    let mut rng = ChaCha8Rng::seed_from_u64(13);
+    let mut identical = 0;
+    for i in 0..40 {
+        let target = i * 7 % 400;
+        // The target's own views, one of them replaced: the query is that place seen again.
+        let mut qviews = views[target].clone();
+        qviews[i % 3] = graph(&mut rng);
+        let q = &w.graphs[target];
+        let qe = unit(&mut rng);
+        let query = EngineQuery::new(q, qe.clone(), 0.9, true).with_views(&qviews);
+        let (hits, _) = engine
+            .search(&query, 10, SearchMode::Exact, &SearchFilter::default())
+            .expect("search");
+        let plain = brute_force(&w, q, &qe, 0.9, 0.7);
+        let place_lex = brute_force(&w, q, &qe, 1.0, 1.0);
+        let view_lex = brute_force_views(&views, &qviews);
+        let expected: Vec<f64> = (0..400)
+            .map(|p| {
+                let lex = (1.0 - mu) * place_lex[p] + mu * view_lex[p];
+                // Swap the place-only lexical part for the combined one.
+                plain[p] + 0.9 * 0.7 * (lex - place_lex[p])
+            })
+            .collect();
+        let mut order: Vec<usize> = (0..400).collect();
+        order.sort_by(|&a, &b| expected[b].total_cmp(&expected[a]).then(a.cmp(&b)));
+        assert_eq!(hits[0].meta.id as usize, order[0] + 1);
+        for (hit, &want) in hits.iter().zip(&order) {
+            assert!((hit.score - expected[want]).abs() < 1e-5);
+            let b = &hit.breakdown;
+            let v = b.views.expect("a three-view query has view evidence");
+            assert_eq!(v.views, 3);
+            assert!((v.mean - view_lex[want]).abs() < 1e-9);
+            assert_eq!(b.lexical, v.combined());
+            assert_eq!(
+                b.semantic_part + b.lexical_part + b.structural_part,
+                b.final_score
+            );
+        }
+        let (fast, _) = engine
+            .search(&query, 10, SearchMode::Fast, &SearchFilter::default())
+            .expect("fast");
+        if fast
+            .iter()
+            .map(|h| h.meta.id)
+            .eq(hits.iter().map(|h| h.meta.id))
+        {
+            identical += 1;
+        }
+    }
+    assert_eq!(
+        identical, 40,
+        "fast mode's bound includes the view evidence"
+    );
+
+    // One frame (an operator's text): no view evidence, the merged graphs alone.
+    let q = &w.graphs[3];
+    let one = EngineQuery::new(q, w.embeddings[3].clone(), 0.9, true).with_views(&views[3][..1]);
+    let (hits, _) = engine
+        .search(&one, 5, SearchMode::Exact, &SearchFilter::default())
+        .expect("search");
+    assert!(hits.iter().all(|h| h.breakdown.views.is_none()));
+}

@@ -251,6 +251,24 @@ async fn frames_queries_upserts_geo_prior_and_restart() {
             &json!({"text": "a pizza shop with a neon sign", "k": 3}),
         )
         .await;
+    // A fleet query in capture order compares the views side by side; the views are rebuilt
+    // from the stored frames, so the scores survive a restart exactly.
+    let in_order = json!({"frames": places[6]["frames"].clone(), "k": 3});
+    let (status, views_before) = app.post_json("/queries", &in_order).await;
+    assert_eq!(status, 200, "{views_before}");
+    assert_eq!(views_before["candidates"][0]["key"], "small-6");
+    let match_id = views_before["candidates"][0]["match_id"].as_str().unwrap();
+    let (_, explained) = app.get_json(&format!("/explain/{match_id}")).await;
+    let score = &explained["explanation"]["score"];
+    let views = &score["views"];
+    assert_eq!(views["views"], 3, "{score}");
+    let combined = (1.0 - views["weight"].as_f64().unwrap()) * views["place"].as_f64().unwrap()
+        + views["weight"].as_f64().unwrap() * views["mean"].as_f64().unwrap();
+    assert!((combined - score["lexical"].as_f64().unwrap()).abs() < 1e-12);
+    assert!(
+        views["mean"].as_f64().unwrap() > 0.99,
+        "the same views: {views}"
+    );
     app.stop().await;
     let app = TestApp::spawn(dir.path(), |_| {}).await;
     let (_, page) = app.get_json("/places?limit=100").await;
@@ -271,6 +289,16 @@ async fn frames_queries_upserts_geo_prior_and_restart() {
     };
     assert_eq!(ids(&before), ids(&after));
     assert_eq!(after["candidates"][0]["key"], "small-7");
+    let (_, views_after) = app.post_json("/queries", &in_order).await;
+    assert_eq!(ids(&views_before), ids(&views_after));
+    for (b, a) in views_before["candidates"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(views_after["candidates"].as_array().unwrap())
+    {
+        assert_eq!(b["score"], a["score"], "views rebuilt from SQLite");
+    }
     app.stop().await;
 }
 

@@ -171,7 +171,8 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
     let model = GatEncoder::load_for(&args.model, &features)
         .with_context(|| format!("GAT checkpoint {}", args.model.display()))?;
     let gat_db = embed_all(&model, &database.graphs, &features)?;
-    let gat = embedding_scores(&gat_db, &embed_all(&model, &queries.graphs, &features)?);
+    let gat_q = embed_all(&model, &queries.graphs, &features)?;
+    let gat = embedding_scores(&gat_db, &gat_q);
     add(baseline, "gat", "constant 1.0", None, &gat);
     let untrained = GatEncoder::new(model.config().clone(), features.id(), 0)?;
     add(
@@ -234,6 +235,7 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
             LEXICAL_SEMANTIC_VS_KERNEL,
         ))
     };
+    let mut partials = Vec::new();
     for frames in [1, 2] {
         let partial = queries.with_frames(frames, &builder)?;
         add(
@@ -243,6 +245,7 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
             None,
             &fused(&partial)?,
         );
+        partials.push((frames, partial));
     }
     // The full-query scores are already at hand: only the reversed side is scored anew.
     let full = blend(
@@ -254,7 +257,6 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
 
     // As served: the ranking engine with the shipped search configuration. "default" is the
     // configured α strategy in the configured mode (fast unless --exhaustive).
-    let gat_q = embed_all(&model, &queries.graphs, &features)?;
     let engine = build_engine(config, &database, &gat_db)?;
     let mode = if args.exhaustive {
         SearchMode::Exact
@@ -272,15 +274,20 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
         max_k,
         mode,
     )?;
-    let exact = run_queries(
-        &engine,
-        config,
-        &queries,
-        &gat_q,
-        &default_strategy,
-        max_k,
-        SearchMode::Exact,
-    )?;
+    // With --exhaustive the served run already is the exact one.
+    let exact = if mode == SearchMode::Exact {
+        served.clone()
+    } else {
+        run_queries(
+            &engine,
+            config,
+            &queries,
+            &gat_q,
+            &default_strategy,
+            max_k,
+            SearchMode::Exact,
+        )?
+    };
     let served_recall = |rankings: &[Vec<usize>]| -> BTreeMap<String, f64> {
         recall_at_k(rankings, &truth, &args.k)
             .recall
@@ -305,6 +312,66 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
             recall: served_recall(&run.rankings),
         });
     }
+    // The effect of view-aligned matching, reported on its own: the same engine without it.
+    let mut without_views = config.clone();
+    without_views.search.view_weight = 0.0;
+    let plain_engine = build_engine(&without_views, &database, &gat_db)?;
+    let plain = run_queries(
+        &plain_engine,
+        &without_views,
+        &queries,
+        &gat_q,
+        &default_strategy,
+        max_k,
+        mode,
+    )?;
+    served_rows.push(Row {
+        name: "default without views".into(),
+        alpha_strategy: default_strategy.name().into(),
+        kind: RowKind::Served,
+        alpha: None,
+        recall: served_recall(&plain.rankings),
+    });
+    // Partial observation as served (with two frames, the views still align).
+    for (frames, partial) in &partials {
+        let embeddings = embed_all(&model, &partial.graphs, &features)?;
+        let run = run_queries(
+            &engine,
+            config,
+            partial,
+            &embeddings,
+            &default_strategy,
+            max_k,
+            mode,
+        )?;
+        served_rows.push(Row {
+            name: format!("default, {frames} frame(s)"),
+            alpha_strategy: default_strategy.name().into(),
+            kind: RowKind::Partial,
+            alpha: None,
+            recall: served_recall(&run.rankings),
+        });
+    }
+    // Views are compared by position, so reversing the query's frames alone changes scores;
+    // reversing the frames on both sides must not (the views still align, and the merged
+    // place graphs are canonical).
+    let reversed_database = database.reversed(&builder)?;
+    let reversed_queries = queries.reversed(&builder)?;
+    let reversed_engine = build_engine(
+        config,
+        &reversed_database,
+        &embed_all(&model, &reversed_database.graphs, &features)?,
+    )?;
+    let reversed = run_queries(
+        &reversed_engine,
+        config,
+        &reversed_queries,
+        &embed_all(&model, &reversed_queries.graphs, &features)?,
+        &default_strategy,
+        max_k,
+        mode,
+    )?;
+    let reversed_both_identical = reversed.rankings == served.rankings;
     let median = |v: &[f64]| -> f64 {
         let mut v = v.to_vec();
         v.sort_by(f64::total_cmp);
@@ -316,6 +383,8 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
             SearchMode::Exact => "exact".into(),
         },
         lexical_weight: config.search.lexical_weight,
+        view_weight: config.search.view_weight,
+        reversed_both_sides_identical: Some(reversed_both_identical),
         default_strategy: default_strategy.name().into(),
         fast_exact_top10_identical_percent: agreement(&served.rankings, &exact.rankings, 10),
         search_ms_median: median(&served.search_ms),
@@ -369,6 +438,12 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
         "frame reversal ({}): scores identical = {}",
         out.frame_reversal_method, out.frame_reversal_identical
     );
+    if let Some(s) = &out.served {
+        println!(
+            "frame reversal on both sides (default, views side by side): rankings identical = {}",
+            s.reversed_both_sides_identical.unwrap_or(false)
+        );
+    }
     print_timings(&out.timings);
     if let Some(path) = &args.json {
         out.write_json(path)

@@ -11,6 +11,8 @@ use crate::traversal::{Location, PlaceRecord, read_file};
 pub struct Side {
     pub records: Vec<PlaceRecord>,
     pub graphs: Vec<SceneGraph>,
+    /// Each place's frame graphs in input order (view-aligned matching).
+    pub frame_graphs: Vec<Vec<SceneGraph>>,
 }
 
 impl Side {
@@ -20,11 +22,17 @@ impl Side {
     }
 
     pub fn from_records(records: Vec<PlaceRecord>, builder: &PlaceBuilder) -> anyhow::Result<Self> {
-        let graphs = records
+        let (graphs, frame_graphs) = records
             .iter()
-            .map(|r| builder.build(&r.frames))
-            .collect::<Result<Vec<_>, _>>()?;
-        Ok(Self { records, graphs })
+            .map(|r| builder.build_with_frames(&r.frames))
+            .collect::<Result<Vec<_>, _>>()?
+            .into_iter()
+            .unzip();
+        Ok(Self {
+            records,
+            graphs,
+            frame_graphs,
+        })
     }
 
     pub fn locations(&self) -> Vec<Location> {

@@ -190,6 +190,12 @@ pub struct ServedSummary {
     pub mode: String,
     /// λ of `α·[(1−λ)·semantic + λ·lexical] + (1−α)·structural`.
     pub lexical_weight: f64,
+    /// μ: share of the lexical evidence from comparing the views side by side.
+    #[serde(default)]
+    pub view_weight: f64,
+    /// Whether reversing the frames of both database and queries left every ranking as is.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reversed_both_sides_identical: Option<bool>,
     pub default_strategy: String,
     /// Queries whose fast top-10 is identical to the exact top-10 (percent).
     pub fast_exact_top10_identical_percent: f64,

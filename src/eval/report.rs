@@ -202,11 +202,13 @@ pub fn render_markdown(out: &Output) -> String {
         let _ = writeln!(
             md,
             "The \"default\" row is what `t2g serve` returns: {} search, α strategy `{}`, \
-             lexical weight λ = {}. Fast and exact top-10 identical for {:.1}% of queries; \
-             median search {:.3} ms over a median of {:.0} places scored exactly.\n",
+             lexical weight λ = {}, view weight μ = {}. Fast and exact top-10 identical for \
+             {:.1}% of queries; median search {:.3} ms over a median of {:.0} places scored \
+             exactly.\n",
             s.mode,
             cell(&s.default_strategy),
             s.lexical_weight,
+            s.view_weight,
             s.fast_exact_top10_identical_percent,
             s.search_ms_median,
             s.scored_median
@@ -224,6 +226,23 @@ pub fn render_markdown(out: &Output) -> String {
             "**changed** (the place graph depends on frame order)"
         }
     );
+
+    if let Some(identical) = out
+        .served
+        .as_ref()
+        .and_then(|s| s.reversed_both_sides_identical)
+    {
+        let _ = writeln!(
+            md,
+            "As served, views are compared by position, so the check reverses the frames of \
+             database and queries together: rankings {}.\n",
+            if identical {
+                "identical"
+            } else {
+                "**changed**"
+            }
+        );
+    }
 
     let t = &out.timings;
     let _ = writeln!(md, "## Timings\n");

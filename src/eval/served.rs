@@ -31,8 +31,9 @@ pub fn build_engine(
         .iter()
         .zip(embeddings)
         .zip(&database.records)
+        .zip(&database.frame_graphs)
         .enumerate()
-        .map(|(i, ((g, e), r))| {
+        .map(|(i, (((g, e), r), frames))| {
             IndexedPlace::new(
                 PlaceMeta {
                     id: i as i64,
@@ -44,6 +45,7 @@ pub fn build_engine(
                 e.clone(),
                 labelled,
             )
+            .with_views(frames)
         })
         .collect();
     Ok(Engine::build(config.search.clone(), dim, labelled, places)?)
@@ -64,10 +66,16 @@ pub fn run_queries(
         search_ms: Vec::with_capacity(queries.graphs.len()),
         scored: Vec::with_capacity(queries.graphs.len()),
     };
-    for (g, e) in queries.graphs.iter().zip(embeddings) {
+    for ((g, e), frames) in queries
+        .graphs
+        .iter()
+        .zip(embeddings)
+        .zip(&queries.frame_graphs)
+    {
         let alpha = strategy.choose(&stats(g)).alpha;
         let started = Instant::now();
-        let query = EngineQuery::new(g, e.clone(), alpha, config.kernel.labelled);
+        let query =
+            EngineQuery::new(g, e.clone(), alpha, config.kernel.labelled).with_views(frames);
         let (hits, s) = engine.search(&query, k, mode, &SearchFilter::default())?;
         run.search_ms.push(started.elapsed().as_secs_f64() * 1e3);
         run.scored.push(s.scored);

@@ -36,9 +36,19 @@ pub struct SearchConfig {
     /// λ: share of the α side given to lexical evidence (TF-IDF of node phrases);
     /// `score = α·[(1−λ)·semantic + λ·lexical] + (1−α)·structural`. 0 is the paper's fusion.
     pub lexical_weight: f64,
+    /// μ: for queries of two or more frames, share of the lexical evidence given to comparing
+    /// the views side by side (query frame i against place frame i, as a fixed camera rig
+    /// takes them); the rest compares the merged place graphs.
+    pub view_weight: f64,
+    /// Frames per place compared side by side; later frames only enter the merged graph.
+    pub max_views: usize,
     /// Fast mode: nearest neighbours taken from HNSW and scored exactly before the bound
     /// check admits the remaining places that could still rank.
     pub candidates: usize,
+    /// Fast mode: postings entries walked per query to accumulate every place's sparse score
+    /// (lexical + structural). Within it the walk is complete and fast mode's bound certified;
+    /// past it only the rarest terms are walked and their best places join the candidates.
+    pub max_postings: usize,
     /// Indexes, or filtered subsets (traversal, geographic radius), of at most this many
     /// places are scored exactly even in fast mode.
     pub exact_below: usize,
@@ -54,7 +64,10 @@ impl Default for SearchConfig {
         Self {
             mode: SearchMode::Fast,
             lexical_weight: 0.7,
+            view_weight: 0.7,
+            max_views: 8,
             candidates: 100,
+            max_postings: 200_000,
             exact_below: 4096,
             max_k: 100,
             hnsw: HnswConfig::default(),
@@ -69,6 +82,12 @@ impl SearchConfig {
             return Err(format!(
                 "search.lexical_weight must be within [0, 1], got {}",
                 self.lexical_weight
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.view_weight) {
+            return Err(format!(
+                "search.view_weight must be within [0, 1], got {}",
+                self.view_weight
             ));
         }
         if self.max_k == 0 {

@@ -1,11 +1,15 @@
-//! The ranking engine: every indexed place's embedding, shortest-path feature map and
-//! node-phrase terms, scored by
-//! `α·[(1−λ)·cos(z_q, z_p) + λ·lexical] + (1−α)·SP(G_q, G_p)`.
+//! The ranking engine: every indexed place's embedding, shortest-path feature map,
+//! node-phrase terms and per-view terms, scored by
+//! `α·[(1−λ)·cos(z_q, z_p) + λ·lexical] + (1−α)·SP(G_q, G_p)`, where `lexical` mixes the
+//! merged graphs' TF-IDF with the views' side by side (see [`super::views`]).
 //!
-//! Exact mode scores every place. Fast mode takes candidates from HNSW over the embeddings
-//! and from the lexical inverted index (the two terms that carry most of the weight) and
-//! rescores them exactly, so the scores it returns are always the exact ones; only a place
-//! missed by both candidate sources can be missing from its ranking.
+//! Exact mode scores every place. Fast mode takes candidates from HNSW over the embeddings,
+//! scores them exactly, then accumulates every place's sparse part (lexical + structural) over
+//! the inverted indexes (see [`super::sparse`]). When that walk fits its budget the sparse
+//! scores are exact, so every place whose bound (the weakest candidate's cosine plus its sparse
+//! score) can still reach the k-th best is scored too: only an HNSW miss can then change the
+//! ranking. Past the budget, the places with the most rare evidence join the candidates. The
+//! scores fast mode returns are always the exact ones.
 //!
 //! Places are numbered by *slot* in insertion order. Replacing or removing a place leaves a
 //! tombstone (HNSW cannot delete); [`Engine::compact`] rebuilds without them.
@@ -20,6 +24,9 @@ use super::dense::DenseIndex;
 use super::explain::{ExplainError, ScoreBreakdown};
 use super::geo::{GeoEvidence, GeoPrior};
 use super::lexical::{LexicalIndex, LexicalQuery, TermCounts};
+use super::sparse::{self, Postings, SparseTerm};
+use super::structural::{self, StructuralIndex};
+use super::views::{ViewEvidence, ViewIndex, ViewQuery, ViewTerms};
 use crate::graph::SceneGraph;
 use crate::graph::tfidf::TfidfOptions;
 use crate::kernel::{SpFeatureMap, SpQuery};
@@ -51,6 +58,8 @@ pub struct IndexedPlace {
     pub embedding: Vec<f32>,
     pub sp: SpFeatureMap,
     pub terms: TermCounts,
+    /// Per frame, in capture order (empty when the frames are not known).
+    pub views: ViewTerms,
 }
 
 impl IndexedPlace {
@@ -60,7 +69,14 @@ impl IndexedPlace {
             embedding,
             sp: SpFeatureMap::from_scene_graph(graph, labelled),
             terms: TermCounts::from_graph(graph, &lexical_options()),
+            views: ViewTerms::default(),
         }
+    }
+
+    /// The place's frame graphs in capture order, for view-aligned matching.
+    pub fn with_views(mut self, frames: &[SceneGraph]) -> Self {
+        self.views = ViewTerms::from_graphs(frames, &lexical_options());
+        self
     }
 }
 
@@ -76,6 +92,8 @@ pub struct EngineQuery {
     pub embedding: Vec<f32>,
     pub sp: SpFeatureMap,
     pub terms: TermCounts,
+    /// Per query frame, in capture order (view evidence needs at least two).
+    pub views: ViewTerms,
     pub alpha: f64,
 }
 
@@ -85,8 +103,15 @@ impl EngineQuery {
             embedding,
             sp: SpFeatureMap::from_scene_graph(graph, labelled),
             terms: TermCounts::from_graph(graph, &lexical_options()),
+            views: ViewTerms::default(),
             alpha,
         }
+    }
+
+    /// The query's frame graphs in capture order, for view-aligned matching.
+    pub fn with_views(mut self, frames: &[SceneGraph]) -> Self {
+        self.views = ViewTerms::from_graphs(frames, &lexical_options());
+        self
     }
 }
 
@@ -114,6 +139,9 @@ pub struct SearchStats {
     pub mode: &'static str,
     /// Places scored exactly.
     pub scored: usize,
+    /// Fast mode: places reached by the essential terms' postings, and entries walked.
+    pub survivors: usize,
+    pub postings_visited: usize,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -134,6 +162,8 @@ pub struct Engine {
     sp: Vec<SpFeatureMap>,
     dense: DenseIndex,
     lexical: LexicalIndex,
+    views: ViewIndex,
+    structural: StructuralIndex,
     tombstones: usize,
 }
 
@@ -158,6 +188,7 @@ impl Engine {
         capacity: usize,
     ) -> Self {
         let dense = DenseIndex::new(dim, config.hnsw.clone(), capacity);
+        let views = ViewIndex::new(lexical_options(), config.max_views);
         Self {
             config,
             labelled,
@@ -167,6 +198,8 @@ impl Engine {
             sp: Vec::with_capacity(capacity),
             dense,
             lexical: LexicalIndex::new(lexical_options()),
+            views,
+            structural: StructuralIndex::default(),
             tombstones: 0,
         }
     }
@@ -187,13 +220,15 @@ impl Engine {
                 engine.tombstone(old);
             }
             engine.lexical.insert(slot, &p.terms);
+            engine.views.insert(slot, &p.views);
+            engine.structural.insert(slot, &p.sp);
             engine.metas.push(p.meta);
             engine.live.push(true);
             engine.sp.push(p.sp);
             embeddings.push(p.embedding);
         }
         engine.dense.extend(&embeddings);
-        engine.lexical.refresh();
+        engine.refresh();
         Ok(engine)
     }
 
@@ -235,7 +270,8 @@ impl Engine {
             tombstones: self.tombstones,
             dim: self.dim(),
             bytes_per_place: self.dense.bytes_per_slot()
-                + (sp + meta + self.lexical.bytes()) / live,
+                + (sp + meta + self.lexical.bytes() + self.views.bytes() + self.structural.bytes())
+                    / live,
         }
     }
 
@@ -260,6 +296,8 @@ impl Engine {
         }
         let slot = self.dense.push(&place.embedding);
         self.lexical.insert(slot, &place.terms);
+        self.views.insert(slot, &place.views);
+        self.structural.insert(slot, &place.sp);
         self.by_id.insert(place.meta.id, slot);
         self.metas.push(place.meta);
         self.live.push(true);
@@ -282,6 +320,7 @@ impl Engine {
         if self.live[slot] {
             self.live[slot] = false;
             self.lexical.remove(slot);
+            self.views.remove(slot);
             self.sp[slot] = SpFeatureMap::default();
             self.tombstones += 1;
         }
@@ -306,6 +345,8 @@ impl Engine {
             .collect();
         dense.extend(&embeddings);
         self.lexical = self.lexical.compacted(&keep);
+        self.views = self.views.compacted(&keep);
+        self.structural = self.structural.compacted(&keep, &self.sp);
         self.metas = keep.iter().map(|&s| self.metas[s].clone()).collect();
         self.sp = keep
             .iter()
@@ -324,12 +365,13 @@ impl Engine {
 
     /// True when lexical weights must be recomputed ([`Engine::refresh`]) before searching.
     pub fn needs_refresh(&self) -> bool {
-        self.lexical.is_dirty()
+        self.lexical.is_dirty() || self.views.is_dirty()
     }
 
     /// Recomputes idf-dependent lexical weights after inserts or removals.
     pub fn refresh(&mut self) {
         self.lexical.refresh();
+        self.views.refresh();
     }
 
     /// The exact fused score of `query` against the place with `id`.
@@ -339,40 +381,63 @@ impl Engine {
         id: i64,
     ) -> Option<Result<ScoreBreakdown, EngineError>> {
         let slot = *self.by_id.get(&id)?;
-        let lq = self.lexical.query(&query.terms);
-        Some(self.breakdown(query, &lq, slot))
+        let lq = self.lexical_query(query);
+        Some(self.breakdown_with(query, &lq, &SpQuery::new(&query.sp), slot))
     }
 
-    fn breakdown(
-        &self,
-        query: &EngineQuery,
-        lq: &LexicalQuery,
-        slot: usize,
-    ) -> Result<ScoreBreakdown, EngineError> {
-        self.breakdown_with(query, lq, &SpQuery::new(&query.sp), slot)
+    fn lexical_query(&self, query: &EngineQuery) -> LexicalQueries {
+        let views = self.views.query(&query.views);
+        LexicalQueries {
+            place: self.lexical.query(&query.terms),
+            views: (self.config.view_weight > 0.0 && views.is_active()).then_some(views),
+        }
     }
 
     fn breakdown_with(
         &self,
         query: &EngineQuery,
-        lq: &LexicalQuery,
+        lq: &LexicalQueries,
         spq: &SpQuery,
         slot: usize,
     ) -> Result<ScoreBreakdown, EngineError> {
         let semantic = self.dense.cosine(&query.embedding, slot);
-        let lexical = if self.config.lexical_weight > 0.0 {
-            self.lexical.score(lq, slot)
-        } else {
-            0.0
-        };
-        let structural = spq.dot(&self.sp[slot]);
-        Ok(ScoreBreakdown::fused(
+        let (lexical, views, structural) = self.sparse_scores(lq, spq, slot);
+        let mut breakdown = ScoreBreakdown::fused(
             semantic,
             lexical,
             structural,
             query.alpha,
             self.config.lexical_weight,
-        )?)
+        )?;
+        breakdown.views = views;
+        Ok(breakdown)
+    }
+
+    /// The lexical score (with its view evidence) and the structural score of `slot`.
+    fn sparse_scores(
+        &self,
+        lq: &LexicalQueries,
+        spq: &SpQuery,
+        slot: usize,
+    ) -> (f64, Option<ViewEvidence>, f64) {
+        let (lexical, views) = if self.config.lexical_weight > 0.0 {
+            let place = self.lexical.score(&lq.place, slot);
+            match &lq.views {
+                Some(vq) => {
+                    let evidence = ViewEvidence {
+                        weight: self.config.view_weight,
+                        place,
+                        views: vq.len(),
+                        mean: self.views.mean(vq, slot),
+                    };
+                    (evidence.combined(), Some(evidence))
+                }
+                None => (place, None),
+            }
+        } else {
+            (0.0, None)
+        };
+        (lexical, views, spq.dot(&self.sp[slot]))
     }
 
     fn admits(&self, slot: usize, filter: &SearchFilter) -> Option<Option<f64>> {
@@ -406,7 +471,7 @@ impl Engine {
                 actual: query.embedding.len(),
             });
         }
-        let lq = self.lexical.query(&query.terms);
+        let lq = self.lexical_query(query);
         let spq = SpQuery::new(&query.sp);
         let restricted =
             filter.traversal.is_some() || filter.geo.as_ref().is_some_and(|g| g.restricts());
@@ -420,6 +485,7 @@ impl Engine {
         };
         let mut top = TopK::new(k);
         let mut scored = 0;
+        let (mut survivors, mut postings_visited) = (0, 0);
         let mut consider = |slot: usize, top: &mut TopK| -> Result<(), EngineError> {
             if let Some(hit) = self.hit(query, &lq, &spq, slot, filter)? {
                 scored += 1;
@@ -432,9 +498,8 @@ impl Engine {
                 consider(slot, &mut top)?;
             }
         } else {
-            // Candidates from HNSW, scored exactly; then every other place whose score could
-            // still reach the current k-th best (bounded by the weakest candidate's cosine,
-            // its exact lexical score, SP ≤ 1 and the largest geographic bonus) is scored too.
+            // Candidates from HNSW, scored exactly; then the places the sparse walk says could
+            // still rank (see the module docs).
             let limit = self.config.candidates.max(k) * if restricted { 4 } else { 1 };
             let candidates = self.dense.candidates(&query.embedding, limit);
             let cos_floor = if candidates.len() < limit {
@@ -450,32 +515,62 @@ impl Engine {
                 is_candidate[slot] = true;
                 consider(slot, &mut top)?;
             }
-            let lambda = self.config.lexical_weight;
-            let mut lexical = Vec::new();
-            if lambda > 0.0 {
-                self.lexical.score_all(&lq, &mut lexical);
-            }
             let geo_max = filter
                 .geo
                 .as_ref()
                 .filter(|g| !g.restricts())
                 .map_or(0.0, |g| g.weight);
             let alpha = query.alpha;
-            let base = alpha * (1.0 - lambda) * cos_floor.max(-1.0) + (1.0 - alpha) + geo_max;
-            for (slot, &candidate) in is_candidate.iter().enumerate() {
-                if candidate || !self.live[slot] {
-                    continue;
+            let lambda = self.config.lexical_weight;
+            // Rounding: bounds are summed in another order than exact scores, and the
+            // structural postings keep f32 weights.
+            let slack = 1e-9 + (1.0 - alpha) * structural::SLACK;
+            let base = alpha * (1.0 - lambda) * cos_floor.max(-1.0) + geo_max + slack;
+            let mut terms = self.sparse_terms(query, &lq);
+            let walked = sparse::accumulate(&mut terms, self.metas.len(), self.config.max_postings);
+            postings_visited = walked.visited;
+            survivors = walked.slots.len();
+            if walked.complete {
+                // Every place's sparse score is exact: only the cosine is bounded, by the
+                // weakest HNSW candidate's.
+                let mut reached = vec![false; self.metas.len()];
+                for &(slot, sparse) in &walked.slots {
+                    let slot = slot as usize;
+                    reached[slot] = true;
+                    if !is_candidate[slot] && top.admits(base + sparse) {
+                        consider(slot, &mut top)?;
+                    }
                 }
-                let lex = lexical.get(slot).copied().unwrap_or(0.0);
-                let bound = base + alpha * lambda * lex;
-                if top.admits(bound) {
-                    consider(slot, &mut top)?;
+                // Places sharing nothing with the query can only enter an unfilled top k.
+                if top.admits(base) {
+                    for slot in 0..self.metas.len() {
+                        if !reached[slot] && !is_candidate[slot] {
+                            consider(slot, &mut top)?;
+                        }
+                    }
+                }
+            } else {
+                // The budget ran out before the common terms: the places with the most rare
+                // evidence join the HNSW candidates.
+                let mut rare: Vec<(u32, f64)> = walked
+                    .slots
+                    .into_iter()
+                    .filter(|&(slot, _)| !is_candidate[slot as usize])
+                    .collect();
+                let take = limit.min(rare.len());
+                if take > 0 && take < rare.len() {
+                    rare.select_nth_unstable_by(take - 1, |a, b| b.1.total_cmp(&a.1));
+                }
+                for &(slot, _) in &rare[..take] {
+                    consider(slot as usize, &mut top)?;
                 }
             }
         }
         let stats = SearchStats {
             mode: if exhaustive { "exact" } else { "fast" },
             scored,
+            survivors,
+            postings_visited,
         };
         let hits = top
             .into_sorted()
@@ -490,10 +585,58 @@ impl Engine {
         Ok((hits, stats))
     }
 
+    /// The query's terms over the joint sparse vocabulary (node-phrase terms, view terms per
+    /// position, shortest-path keys), each weighted by its coefficient in the fused score.
+    fn sparse_terms<'a>(
+        &'a self,
+        query: &'a EngineQuery,
+        lq: &'a LexicalQueries,
+    ) -> Vec<SparseTerm<'a>> {
+        let alpha = query.alpha;
+        let lambda = self.config.lexical_weight;
+        let mut terms = Vec::new();
+        if lambda > 0.0 {
+            let mu = if lq.views.is_some() {
+                self.config.view_weight
+            } else {
+                0.0
+            };
+            let place = alpha * lambda * (1.0 - mu);
+            terms.extend(
+                self.lexical
+                    .query_postings(&lq.place)
+                    .map(|(qw, postings)| SparseTerm {
+                        weight: place * qw,
+                        postings: Postings::Wide(postings),
+                    }),
+            );
+            if let Some(vq) = &lq.views {
+                let per_view = alpha * lambda * mu / vq.len() as f64;
+                for (index, q) in self.views.positions(vq) {
+                    terms.extend(index.query_postings(q).map(|(qw, postings)| SparseTerm {
+                        weight: per_view * qw,
+                        postings: Postings::Wide(postings),
+                    }));
+                }
+            }
+        }
+        if alpha < 1.0 {
+            terms.extend(
+                self.structural
+                    .query_postings(&query.sp)
+                    .map(|(qw, postings)| SparseTerm {
+                        weight: (1.0 - alpha) * qw,
+                        postings: Postings::Narrow(postings),
+                    }),
+            );
+        }
+        terms
+    }
+
     fn hit(
         &self,
         query: &EngineQuery,
-        lq: &LexicalQuery,
+        lq: &LexicalQueries,
         spq: &SpQuery,
         slot: usize,
         filter: &SearchFilter,
@@ -519,6 +662,12 @@ impl Engine {
             .filter(|&s| self.admits(s, filter).is_some())
             .count()
     }
+}
+
+/// A query's lexical vectors: the merged graph's, and its views' when view evidence applies.
+struct LexicalQueries {
+    place: LexicalQuery,
+    views: Option<ViewQuery>,
 }
 
 /// The best `k` hits seen so far, as a min-heap on (score, then later slot first).

@@ -22,6 +22,7 @@ use petgraph::graph::{DiGraph, NodeIndex};
 use petgraph::visit::EdgeRef as _;
 use serde::{Deserialize, Serialize};
 
+use super::views::ViewEvidence;
 use crate::graph::{Node, SceneGraph};
 use crate::kernel::{SharedFeature, shared_features};
 
@@ -68,6 +69,9 @@ pub struct ScoreBreakdown {
     /// `semantic_part + lexical_part + structural_part`.
     #[serde(rename = "final")]
     pub final_score: f64,
+    /// For multi-frame queries: how `lexical` combines the merged graphs and the aligned views.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub views: Option<ViewEvidence>,
 }
 
 impl ScoreBreakdown {
@@ -115,6 +119,7 @@ impl ScoreBreakdown {
             lexical_part,
             structural_part,
             final_score: semantic_part + lexical_part + structural_part,
+            views: None,
         })
     }
 }
@@ -507,6 +512,17 @@ fn summarise(e: &Explanation, query: &SceneGraph, max: usize) -> String {
     }
 
     let s = &e.score;
+    if let Some(v) = &s.views {
+        parts.push(format!(
+            "Lexical {:.3} = {:.2} × whole place {:.3} + {:.2} × {} views side by side {:.3}.",
+            s.lexical,
+            1.0 - v.weight,
+            v.place,
+            v.weight,
+            v.views,
+            v.mean
+        ));
+    }
     if s.lexical_weight > 0.0 {
         parts.push(format!(
             "Score {:.3} = {:.2} × semantic {:.3} + {:.2} × lexical {:.3} + {:.2} × structural {:.3}.",

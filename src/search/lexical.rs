@@ -188,6 +188,18 @@ impl LexicalIndex {
         sparse_dot(&query.entries, doc)
     }
 
+    /// Per query term: its weight and its postings (fast mode's budgeted accumulation).
+    /// Call [`refresh`](Self::refresh) first.
+    pub fn query_postings<'a>(
+        &'a self,
+        query: &'a LexicalQuery,
+    ) -> impl Iterator<Item = (f64, &'a [(u32, f64)])> + 'a {
+        query
+            .entries
+            .iter()
+            .map(|&(id, qw)| (qw, self.postings[id as usize].as_slice()))
+    }
+
     /// Exact scores of every slot, accumulated over the postings of the query's terms.
     pub fn score_all(&self, query: &LexicalQuery, out: &mut Vec<f64>) {
         out.clear();

@@ -14,6 +14,9 @@ pub mod engine;
 pub mod explain;
 pub mod geo;
 pub mod lexical;
+pub mod sparse;
+pub mod structural;
+pub mod views;
 
 pub use config::{SearchConfig, SearchMode};
 pub use engine::{Engine, EngineError, EngineQuery, Hit, IndexedPlace, PlaceMeta, SearchFilter};
@@ -22,3 +25,4 @@ pub use explain::{
     ScoreBreakdown, explain, lexical_similarity,
 };
 pub use geo::{GeoEvidence, GeoMode, GeoPrior};
+pub use views::ViewEvidence;

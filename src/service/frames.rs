@@ -52,6 +52,14 @@ impl CaptionCache for StoreCaptionCache<'_> {
     }
 }
 
+/// The graphs of one place or query: merged, as stored per frame, and per frame in order.
+pub struct BuiltGraphs {
+    pub place: SceneGraph,
+    pub frames: Vec<NewFrame>,
+    /// The frames' own graphs in capture order (view-aligned matching).
+    pub frame_graphs: Vec<SceneGraph>,
+}
+
 impl Service {
     /// Checks the frame count and each frame's shape, then captions images.
     pub async fn resolve_frames(
@@ -232,9 +240,10 @@ impl Service {
     pub async fn build_graphs(
         &self,
         frames: &[ResolvedFrame],
-    ) -> Result<(SceneGraph, Vec<NewFrame>), ServiceError> {
+    ) -> Result<BuiltGraphs, ServiceError> {
         let mut inputs = Vec::with_capacity(frames.len());
         let mut stored = Vec::with_capacity(frames.len());
+        let mut frame_graphs = Vec::with_capacity(frames.len());
         for (index, f) in frames.iter().enumerate() {
             // Rule-parsed and client frames merge from their original input, exactly as
             // `t2g eval` builds places; LLM graphs merge as the graphs the LLM gave.
@@ -278,6 +287,7 @@ impl Service {
                 captioner: f.captioner.clone(),
                 parser,
             });
+            frame_graphs.push(graph);
             inputs.push(merge_input);
         }
         let place = self.builder.build(&inputs)?;
@@ -288,6 +298,10 @@ impl Service {
                     .into(),
             ));
         }
-        Ok((place, stored))
+        Ok(BuiltGraphs {
+            place,
+            frames: stored,
+            frame_graphs,
+        })
     }
 }

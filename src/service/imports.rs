@@ -324,6 +324,7 @@ impl Service {
             return Err("no static object was recognised in the frames".into());
         }
         let mut frames = Vec::with_capacity(record.frames.len());
+        let mut frame_graphs = Vec::with_capacity(record.frames.len());
         for (index, f) in record.frames.iter().enumerate() {
             let g = self
                 .builder
@@ -343,6 +344,7 @@ impl Service {
                 captioner: None,
                 parser: parser.to_owned(),
             });
+            frame_graphs.push(g);
         }
         Ok((
             line,
@@ -352,6 +354,7 @@ impl Service {
                 location: record.location,
                 graph,
                 frames,
+                frame_graphs,
             },
         ))
     }

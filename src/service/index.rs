@@ -40,9 +40,18 @@ pub async fn rebuild(service: &Arc<Service>, models: &Models) -> anyhow::Result<
                     .collect()
         }
     };
+    // Frame graphs for view-aligned matching; a place whose frames do not parse is indexed
+    // without views.
+    let mut views: std::collections::HashMap<i64, Vec<SceneGraph>> = service
+        .store
+        .frame_graphs_as::<SceneGraph>()
+        .await?
+        .into_iter()
+        .filter_map(|v| Some((v.place_id, v.frames?)))
+        .collect();
     let labelled = service.config.kernel.labelled;
     let mut places = Vec::with_capacity(rows.len());
-    let mut missing: Vec<(PlaceMeta, SceneGraph)> = Vec::new();
+    let mut missing: Vec<(PlaceMeta, SceneGraph, Vec<SceneGraph>)> = Vec::new();
     let mut skipped = 0usize;
     for row in rows {
         let Some(graph) = row.graph else {
@@ -58,24 +67,25 @@ pub async fn rebuild(service: &Arc<Service>, models: &Models) -> anyhow::Result<
                 lon: row.lon,
             },
         };
+        let frames = views.remove(&row.id).unwrap_or_default();
         match row.embedding {
             Some(e) if e.len() == models.dim() => {
-                places.push(IndexedPlace::new(meta, &graph, e, labelled));
+                places.push(IndexedPlace::new(meta, &graph, e, labelled).with_views(&frames));
             }
-            _ => missing.push((meta, graph)),
+            _ => missing.push((meta, graph, frames)),
         }
     }
     if !missing.is_empty() {
         tracing::info!(places = missing.len(), model = %models.model_id, "embedding places for the current model");
         for chunk in missing.chunks(256) {
-            let graphs: Vec<SceneGraph> = chunk.iter().map(|(_, g)| g.clone()).collect();
+            let graphs: Vec<SceneGraph> = chunk.iter().map(|(_, g, _)| g.clone()).collect();
             let embeddings = tokio::task::block_in_place(|| models.embed(&graphs))?;
-            for ((meta, graph), e) in chunk.iter().zip(embeddings) {
+            for ((meta, graph, frames), e) in chunk.iter().zip(embeddings) {
                 service
                     .store
                     .put_embedding(meta.id, &models.model_id, &e)
                     .await?;
-                places.push(IndexedPlace::new(meta.clone(), graph, e, labelled));
+                places.push(IndexedPlace::new(meta.clone(), graph, e, labelled).with_views(frames));
             }
         }
     }

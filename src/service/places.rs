@@ -22,12 +22,15 @@ pub struct BuiltPlace {
     pub location: Location,
     pub graph: SceneGraph,
     pub frames: Vec<NewFrame>,
+    /// The frames' own graphs in capture order.
+    pub frame_graphs: Vec<SceneGraph>,
 }
 
 /// A place built and embedded, ready to be stored and indexed.
 pub struct PreparedPlace {
     pub new: NewPlace,
     pub graph: SceneGraph,
+    pub frame_graphs: Vec<SceneGraph>,
 }
 
 impl Service {
@@ -70,14 +73,15 @@ impl Service {
         self.check_place_fields(&traversal, &input.key, input.location)?;
         let mut timings = FrameTimings::default();
         let frames = self.resolve_frames(&input.frames, &mut timings).await?;
-        let (graph, stored_frames) = self.build_graphs(&frames).await?;
+        let built = self.build_graphs(&frames).await?;
         let mut prepared = self
             .embed_places(vec![BuiltPlace {
                 traversal,
                 key: input.key.clone(),
                 location: input.location,
-                graph,
-                frames: stored_frames,
+                graph: built.place,
+                frames: built.frames,
+                frame_graphs: built.frame_graphs,
             }])
             .await?;
         prepared
@@ -119,6 +123,7 @@ impl Service {
                     embedding: Some((model_id.clone(), e)),
                 },
                 graph: p.graph,
+                frame_graphs: p.frame_graphs,
             })
             .collect())
     }
@@ -142,7 +147,8 @@ impl Service {
             &prepared.graph,
             embedding.clone(),
             self.config.kernel.labelled,
-        );
+        )
+        .with_views(&prepared.frame_graphs);
         let mut engine = loaded
             .engine
             .write()

@@ -118,7 +118,9 @@ impl Service {
             }
         };
         let resolved = self.resolve_frames(&frames, &mut frame_timings).await?;
-        let (query_graph, _) = self.build_graphs(&resolved).await?;
+        let built = self.build_graphs(&resolved).await?;
+        let query_graph = built.place;
+        let views = built.frame_graphs;
         let parse_ms = ms(parse_started) - ms_of(frame_timings.caption);
         let choice = strategy.choose(&stats(&query_graph));
 
@@ -129,7 +131,7 @@ impl Service {
         let graph = query_graph.clone();
         let alpha = choice.alpha;
         let scored = self
-            .cpu(move |s| s.score(&graph, alpha, k, mode, &filter))
+            .cpu(move |s| s.score(&graph, &views, alpha, k, mode, &filter))
             .await?;
 
         let explain_started = Instant::now();
@@ -208,6 +210,7 @@ impl Service {
     fn score(
         &self,
         graph: &SceneGraph,
+        views: &[SceneGraph],
         alpha: f64,
         k: usize,
         mode: SearchMode,
@@ -223,7 +226,8 @@ impl Service {
             .ok_or_else(|| ServiceError::Internal("no query embedding".into()))?;
         let encode_ms = ms(started);
         let started = Instant::now();
-        let query = EngineQuery::new(graph, embedding, alpha, self.config.kernel.labelled);
+        let query = EngineQuery::new(graph, embedding, alpha, self.config.kernel.labelled)
+            .with_views(views);
         let needs_refresh = loaded
             .engine
             .read()

@@ -81,3 +81,40 @@ impl Store {
         Ok(out)
     }
 }
+
+/// The frame graphs of one place, in frame order, as view-aligned matching needs them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlaceViews<G> {
+    pub place_id: i64,
+    /// `None` when a frame's stored graph does not parse as `G` (the place is then indexed
+    /// without views, never dropped).
+    pub frames: Option<Vec<G>>,
+}
+
+impl Store {
+    /// Every place's frame graphs, in place id order and frame order within a place.
+    pub async fn frame_graphs_as<G: DeserializeOwned>(
+        &self,
+    ) -> Result<Vec<PlaceViews<G>>, StoreError> {
+        let mut rows =
+            sqlx::query("SELECT place_id, graph_json FROM frames ORDER BY place_id, idx")
+                .fetch(&self.reader);
+        let mut out: Vec<PlaceViews<G>> = Vec::new();
+        while let Some(row) = rows.try_next().await? {
+            let place_id: i64 = row.try_get(0)?;
+            let graph: &str = row.try_get(1)?;
+            let parsed = serde_json::from_str::<G>(graph).ok();
+            match out.last_mut() {
+                Some(last) if last.place_id == place_id => match (&mut last.frames, parsed) {
+                    (Some(frames), Some(g)) => frames.push(g),
+                    (frames, _) => *frames = None,
+                },
+                _ => out.push(PlaceViews {
+                    place_id,
+                    frames: parsed.map(|g| vec![g]),
+                }),
+            }
+        }
+        Ok(out)
+    }
+}

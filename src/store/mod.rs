@@ -32,7 +32,7 @@ use sqlx::SqlitePool;
 pub use caption_cache::CaptionKey;
 pub use connect::DB_FILE_NAME;
 pub use error::StoreError;
-pub use index::IndexRow;
+pub use index::{IndexRow, PlaceViews};
 pub use jobs::{Job, JobLineError, JobStatus, NewJob};
 pub use listing::{PlaceFilter, PlacePage, PlaceSummary};
 pub use matches::{NewMatch, NewQuery, StoredMatch};
