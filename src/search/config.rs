@@ -67,7 +67,7 @@ impl Default for SearchConfig {
             view_weight: 0.7,
             max_views: 8,
             candidates: 100,
-            max_postings: 200_000,
+            max_postings: 4_000_000,
             exact_below: 4096,
             max_k: 100,
             hnsw: HnswConfig::default(),

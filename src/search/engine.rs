@@ -4,12 +4,12 @@
 //! merged graphs' TF-IDF with the views' side by side (see [`super::views`]).
 //!
 //! Exact mode scores every place. Fast mode takes candidates from HNSW over the embeddings,
-//! scores them exactly, then accumulates every place's sparse part (lexical + structural) over
-//! the inverted indexes (see [`super::sparse`]). When that walk fits its budget the sparse
-//! scores are exact, so every place whose bound (the weakest candidate's cosine plus its sparse
-//! score) can still reach the k-th best is scored too: only an HNSW miss can then change the
-//! ranking. Past the budget, the places with the most rare evidence join the candidates. The
-//! scores fast mode returns are always the exact ones.
+//! scores them exactly (they set the k-th score to beat), then accumulates every place's
+//! sparse part (lexical + structural) over the inverted indexes (see [`super::sparse`]). When
+//! that walk fits its budget the sparse scores are exact, and a place is scored only if its
+//! bound (cosine ≤ 1, then its real cosine) can still reach the k-th best: fast mode then
+//! returns exactly the exact top k. Past the budget, the places with the most rare evidence
+//! join the candidates instead. The scores fast mode returns are always the exact ones.
 //!
 //! Places are numbered by *slot* in insertion order. Replacing or removing a place leaves a
 //! tombstone (HNSW cannot delete); [`Engine::compact`] rebuilds without them.
@@ -502,14 +502,10 @@ impl Engine {
             // still rank (see the module docs).
             let limit = self.config.candidates.max(k) * if restricted { 4 } else { 1 };
             let candidates = self.dense.candidates(&query.embedding, limit);
-            let cos_floor = if candidates.len() < limit {
-                -1.0
-            } else {
-                candidates
-                    .iter()
-                    .map(|&(_, c)| c)
-                    .fold(f64::INFINITY, f64::min)
-            };
+            // HNSW is approximate, and among near-duplicates it misses places whose cosine
+            // beats its candidates' by a hair; its candidates only seed the k-th score. The
+            // other places are bounded with cos ≤ 1, and one passing that bound has its real
+            // cosine (a dot product) checked before it is scored in full.
             let mut is_candidate = vec![false; self.metas.len()];
             for &(slot, _) in &candidates {
                 is_candidate[slot] = true;
@@ -525,7 +521,8 @@ impl Engine {
             // Rounding: bounds are summed in another order than exact scores, and the
             // structural postings keep f32 weights.
             let slack = 1e-9 + (1.0 - alpha) * structural::SLACK;
-            let base = alpha * (1.0 - lambda) * cos_floor.max(-1.0) + geo_max + slack;
+            let semantic = alpha * (1.0 - lambda);
+            let base = semantic + geo_max + slack;
             let mut terms = self.sparse_terms(query, &lq);
             let walked = sparse::accumulate(&mut terms, self.metas.len(), self.config.max_postings);
             postings_visited = walked.visited;
@@ -537,7 +534,11 @@ impl Engine {
                 for &(slot, sparse) in &walked.slots {
                     let slot = slot as usize;
                     reached[slot] = true;
-                    if !is_candidate[slot] && top.admits(base + sparse) {
+                    if is_candidate[slot] || !self.live[slot] || !top.admits(base + sparse) {
+                        continue;
+                    }
+                    let cos = self.dense.cosine(&query.embedding, slot);
+                    if top.admits(semantic * cos + geo_max + slack + sparse) {
                         consider(slot, &mut top)?;
                     }
                 }
