@@ -2,8 +2,8 @@
 
 use std::collections::HashMap;
 use std::num::NonZeroUsize;
-use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 
 use lru::LruCache;
 
@@ -30,7 +30,7 @@ pub struct CacheStats {
 /// phrase; both get the same vector.
 pub struct CachedEncoder<E> {
     inner: E,
-    cache: Mutex<LruCache<String, std::sync::Arc<[f32]>>>,
+    cache: Mutex<LruCache<String, Arc<[f32]>>>,
     hits: AtomicU64,
     misses: AtomicU64,
 }
@@ -68,7 +68,7 @@ impl<E: PhraseEncoder> CachedEncoder<E> {
         self.lock().clear();
     }
 
-    fn lock(&self) -> std::sync::MutexGuard<'_, LruCache<String, std::sync::Arc<[f32]>>> {
+    fn lock(&self) -> std::sync::MutexGuard<'_, LruCache<String, Arc<[f32]>>> {
         // A panic while holding the lock cannot leave the LRU in a broken state that matters
         // here (at worst an entry is missing), so recover from poisoning.
         self.cache.lock().unwrap_or_else(|p| p.into_inner())
@@ -85,7 +85,18 @@ impl<E: PhraseEncoder> PhraseEncoder for CachedEncoder<E> {
     }
 
     fn encode(&self, phrases: &[&str]) -> Result<Vec<Vec<f32>>, EncodeError> {
-        let mut out: Vec<Option<std::sync::Arc<[f32]>>> = Vec::with_capacity(phrases.len());
+        Ok(self
+            .encode_shared(phrases)?
+            .into_iter()
+            .map(|v| v.to_vec())
+            .collect())
+    }
+}
+
+impl<E: PhraseEncoder> CachedEncoder<E> {
+    /// [`PhraseEncoder::encode`] without copying: the cached vectors themselves.
+    pub fn encode_shared(&self, phrases: &[&str]) -> Result<Vec<Arc<[f32]>>, EncodeError> {
+        let mut out: Vec<Option<Arc<[f32]>>> = Vec::with_capacity(phrases.len());
         let mut missing: Vec<&str> = Vec::new();
         let mut missing_index: HashMap<&str, usize> = HashMap::new();
         {
@@ -117,7 +128,7 @@ impl<E: PhraseEncoder> PhraseEncoder for CachedEncoder<E> {
                     missing.len()
                 )));
             }
-            let fresh: Vec<std::sync::Arc<[f32]>> = vectors.into_iter().map(Into::into).collect();
+            let fresh: Vec<Arc<[f32]>> = vectors.into_iter().map(Into::into).collect();
             {
                 let mut cache = self.lock();
                 for (p, v) in missing.iter().zip(&fresh) {
@@ -132,7 +143,7 @@ impl<E: PhraseEncoder> PhraseEncoder for CachedEncoder<E> {
         }
         Ok(out
             .into_iter()
-            .map(|v| v.expect("every slot filled").to_vec())
+            .map(|v| v.expect("every slot filled"))
             .collect())
     }
 }

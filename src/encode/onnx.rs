@@ -44,6 +44,7 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use ort::environment::Environment;
 use ort::session::Session;
@@ -94,6 +95,10 @@ pub struct OnnxOptions {
     /// ONNX Runtime graph optimisers to leave out, by name; default
     /// [`DEFAULT_DISABLED_OPTIMIZERS`].
     pub disabled_optimizers: Vec<String>,
+    /// Sessions of the model (at least 1), so that this many callers encode at once instead
+    /// of queueing for one session (`Session::run` needs it exclusively). Each holds its own
+    /// copy of the folded fp32 weights (about 90 MB).
+    pub sessions: usize,
 }
 
 /// Graph optimisers [`OnnxOptions`] leaves out by default: `SkipLayerNormFusion`. Its fused
@@ -118,6 +123,7 @@ impl Default for OnnxOptions {
                 .iter()
                 .map(|s| (*s).to_owned())
                 .collect(),
+            sessions: 1,
         }
     }
 }
@@ -138,7 +144,10 @@ pub struct OnnxPhraseEncoder {
     dim: usize,
     model_path: PathBuf,
     tokenizer: Tokenizer,
-    session: Mutex<Session>,
+    /// One or more sessions of the same model; a run takes whichever is free.
+    sessions: Vec<Mutex<Session>>,
+    /// Where the next run starts looking for a free session.
+    next_session: AtomicUsize,
     has_token_type_ids: bool,
     output_name: String,
     batch_size: usize,
@@ -294,7 +303,8 @@ impl OnnxPhraseEncoder {
             dim: expected_dim,
             model_path,
             tokenizer,
-            session: Mutex::new(session),
+            sessions: vec![Mutex::new(session)],
+            next_session: AtomicUsize::new(0),
             has_token_type_ids,
             output_name,
             batch_size: opts.batch_size.max(1),
@@ -314,11 +324,16 @@ impl OnnxPhraseEncoder {
                 actual: hidden,
             });
         }
+        for _ in 1..opts.sessions.max(1) {
+            let more = build_session(&env, &encoder.model_path, opts)?;
+            encoder.sessions.push(Mutex::new(more));
+        }
         tracing::info!(
             id = %encoder.id,
             model = %encoder.model_path.display(),
             runtime = %lib.display(),
             threads = opts.threads,
+            sessions = encoder.sessions.len(),
             "phrase encoder loaded"
         );
         Ok(encoder)
@@ -345,6 +360,21 @@ impl OnnxPhraseEncoder {
             .map(|p| self.tokenizer.encode(*p, true))
             .collect::<Result<Vec<_>, _>>()
             .map_err(|e| EncodeError::Tokenize(e.to_string()))
+    }
+
+    /// A free session if there is one, else the next in turn (waiting for it).
+    fn session(&self) -> std::sync::MutexGuard<'_, Session> {
+        let n = self.sessions.len();
+        let start = self.next_session.fetch_add(1, Ordering::Relaxed) % n;
+        for k in 0..n {
+            if let Ok(session) = self.sessions[(start + k) % n].try_lock() {
+                return session;
+            }
+        }
+        // A panic mid-run leaves nothing half-done that a later run depends on.
+        self.sessions[start]
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
     }
 
     /// Runs one chunk of phrases; returns the hidden size and the pooled, normalised vectors.
@@ -386,7 +416,7 @@ impl OnnxPhraseEncoder {
         let inference = |e: ort::Error| EncodeError::Inference(e.to_string());
         let ids_t = Tensor::from_array((shape, ids)).map_err(inference)?;
         let mask_t = Tensor::from_array((shape, mask.clone())).map_err(inference)?;
-        let mut session = self.session.lock().unwrap_or_else(|p| p.into_inner());
+        let mut session = self.session();
         let outputs = if self.has_token_type_ids {
             let types_t = Tensor::from_array((shape, types)).map_err(inference)?;
             session.run(ort::inputs![

@@ -82,6 +82,9 @@ pub struct ModelsConfig {
     pub ort_dylib: Option<PathBuf>,
     /// Intra-op threads of the phrase encoder (1: requests already run in parallel).
     pub encoder_threads: usize,
+    /// Sessions of the phrase encoder, so that requests encoding new phrases at once do not
+    /// queue for one (each holds ~90 MB of weights); 0 = one per core.
+    pub encoder_sessions: usize,
     /// The trained GAT checkpoint.
     pub gat_dir: PathBuf,
     /// Phrases kept in memory (each 384 floats); all are also kept in SQLite.
@@ -94,6 +97,7 @@ impl Default for ModelsConfig {
             encoder_dir: PathBuf::from(crate::encode::DEFAULT_MODELS_DIR),
             ort_dylib: None,
             encoder_threads: 1,
+            encoder_sessions: 0,
             gat_dir: PathBuf::from("models/gat"),
             phrase_cache_capacity: 200_000,
         }

@@ -12,7 +12,7 @@ use sha2::{Digest, Sha256};
 use tokio::runtime::Handle;
 
 use crate::encode::gat::{EncoderFeatures, GatEncoder, GatInference, PhraseFeatures};
-use crate::encode::{CachedEncoder, EncodeError, OnnxPhraseEncoder, PhraseEncoder};
+use crate::encode::{CachedEncoder, EncodeError, OnnxOptions, OnnxPhraseEncoder, PhraseEncoder};
 use crate::graph::SceneGraph;
 use crate::service::config::ModelsConfig;
 use crate::store::Store;
@@ -97,10 +97,18 @@ pub struct Models {
 impl Models {
     /// Loads both models; fails with one clear error naming the missing or bad file.
     pub fn load(config: &ModelsConfig, store: Store, handle: Handle) -> anyhow::Result<Self> {
-        let encoder = OnnxPhraseEncoder::load(
+        let sessions = match config.encoder_sessions {
+            0 => std::thread::available_parallelism().map_or(2, |n| n.get()),
+            n => n,
+        };
+        let encoder = OnnxPhraseEncoder::load_with(
             &config.encoder_dir,
-            config.ort_dylib.as_deref(),
-            config.encoder_threads.max(1),
+            &OnnxOptions {
+                ort_dylib: config.ort_dylib.clone(),
+                threads: config.encoder_threads.max(1),
+                sessions,
+                ..OnnxOptions::default()
+            },
         )
         .with_context(|| {
             format!(
@@ -142,6 +150,16 @@ impl Models {
     /// Phrase vectors (for explanations' node similarity).
     pub fn phrases(&self, phrases: &[&str]) -> anyhow::Result<Vec<Vec<f32>>> {
         self.features.features(phrases)
+    }
+
+    /// The phrase encoder's id (the phrase table's key).
+    pub fn encoder_id(&self) -> &str {
+        self.features.id()
+    }
+
+    /// Phrase vectors as the cache holds them (no copies): explanations' node similarity.
+    pub fn phrases_shared(&self, phrases: &[&str]) -> anyhow::Result<Vec<std::sync::Arc<[f32]>>> {
+        Ok(self.features.0.encode_shared(phrases)?)
     }
 
     pub fn cache_stats(&self) -> crate::encode::CacheStats {
