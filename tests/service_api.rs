@@ -128,6 +128,205 @@ async fn import_query_explain_and_reimport() {
     app.stop().await;
 }
 
+/// The strongest correspondences of an explanation, as a query candidate lists them.
+fn top_matched(explanation: &Value) -> Vec<Value> {
+    let mut best: Vec<&Value> = explanation["correspondences"]
+        .as_array()
+        .expect("correspondences")
+        .iter()
+        .collect();
+    best.sort_by(|a, b| {
+        b["similarity"]
+            .as_f64()
+            .unwrap()
+            .total_cmp(&a["similarity"].as_f64().unwrap())
+    });
+    best.into_iter()
+        .take(5)
+        .map(|c| {
+            json!({"query_node": c["query_phrase"], "place_node": c["place_phrase"],
+                   "similarity": c["similarity"]})
+        })
+        .collect()
+}
+
+/// Explanations are computed when asked for, from what the query kept: they agree with the
+/// candidates exactly, and stay as they were at query time when the place changes, is
+/// deleted, or the server restarts (explanations then come from SQLite).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn explanations_on_demand_agree_with_candidates_and_stay_as_of_query_time() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let app = imported_app(dir.path()).await;
+    let (status, out) = app
+        .post_json(
+            "/queries",
+            &json!({"text": "a bakery with a striped awning and a sign that says ROSA'S", "k": 10}),
+        )
+        .await;
+    assert_eq!(status, 200, "{out}");
+    let candidates = out["candidates"].as_array().expect("candidates").clone();
+    assert_eq!(candidates.len(), 10);
+    let mut explanations = Vec::new();
+    for (rank, c) in candidates.iter().enumerate() {
+        let (status, e) = app
+            .get_json(&format!("/explain/{}", c["match_id"].as_str().unwrap()))
+            .await;
+        assert_eq!(status, 200, "{e}");
+        assert_eq!(e["match_id"], c["match_id"]);
+        assert_eq!(e["query_id"], out["query_id"]);
+        assert_eq!(e["rank"], rank + 1);
+        assert_eq!(e["place"]["id"], c["place_id"]);
+        assert_eq!(e["place"]["key"], c["key"]);
+        assert_eq!(e["alpha"], out["alpha"]);
+        assert_eq!(e["query_graph"], out["query_graph"]);
+        // The score parts are the candidate's, to the last bit.
+        assert_eq!(e["explanation"]["score"], c["breakdown"], "{c}");
+        assert_eq!(e["explanation"]["score"]["final"], c["score"]);
+        assert_eq!(e["explanation"]["score"]["semantic"], c["semantic"]);
+        assert_eq!(e["explanation"]["score"]["lexical"], c["lexical"]);
+        assert_eq!(e["explanation"]["score"]["structural"], c["structural"]);
+        // The listed matched nodes are the explanation's strongest correspondences.
+        assert_eq!(
+            c["matched_nodes"].as_array().unwrap(),
+            &top_matched(&e["explanation"]),
+            "{c}"
+        );
+        let (_, place) = app.get_json(&format!("/places/{}", c["place_id"])).await;
+        assert_eq!(e["place_graph"], place["graph"]);
+        // Asked again: the same answer.
+        let (_, again) = app
+            .get_json(&format!("/explain/{}", c["match_id"].as_str().unwrap()))
+            .await;
+        assert_eq!(again, e);
+        explanations.push(e);
+    }
+    assert!(
+        !candidates[0]["matched_nodes"]
+            .as_array()
+            .unwrap()
+            .is_empty()
+    );
+
+    // A place that changes after the query: its match is explained as it was.
+    let place = json!({"key": "late-1", "traversal": "extra",
+        "location": {"lat": 40.71, "lon": -74.01},
+        "frames": [{"description": "A red fire hydrant in front of a blue post office with a flag."}]});
+    let (status, created) = app.post_json("/places", &place).await;
+    assert_eq!(status, 201, "{created}");
+    let id = created["id"].as_i64().expect("id");
+    let (_, late) = app
+        .post_json(
+            "/queries",
+            &json!({"text": "a blue post office with a flag and a red hydrant", "k": 1, "traversal": "extra"}),
+        )
+        .await;
+    let late = &late["candidates"][0];
+    assert_eq!(late["place_id"], id, "{late}");
+    let late_id = late["match_id"].as_str().unwrap().to_owned();
+    let mut changed = place.clone();
+    changed["frames"][0]["description"] = json!("A stone church with a tall clock tower.");
+    let (status, updated) = app.post_json("/places", &changed).await;
+    assert_eq!(
+        (status, updated["outcome"].as_str()),
+        (200, Some("updated"))
+    );
+    let (status, e) = app.get_json(&format!("/explain/{late_id}")).await;
+    assert_eq!(status, 200, "{e}");
+    assert_eq!(e["place_graph"], created["graph"], "the graph as queried");
+    assert_ne!(e["place_graph"], updated["graph"]);
+    assert_eq!(e["explanation"]["score"], late["breakdown"]);
+    assert_eq!(
+        late["matched_nodes"].as_array().unwrap(),
+        &top_matched(&e["explanation"])
+    );
+    let late_explanation = e;
+    let r = app
+        .client
+        .delete(app.url(&format!("/places/{id}")))
+        .send()
+        .await
+        .expect("delete");
+    assert_eq!(r.status(), 204);
+    let (status, e) = app.get_json(&format!("/explain/{late_id}")).await;
+    assert_eq!(status, 200, "{e}");
+    assert_eq!(
+        e, late_explanation,
+        "a deleted place's match is still explained"
+    );
+
+    // A match stored before explanations were computed on demand (its full explanation in
+    // the row) is still served as stored.
+    let mut legacy = explanations[0].clone();
+    legacy["match_id"] = json!("legacy-match");
+    legacy["query_id"] = json!("legacy-query");
+    let mut row = legacy.clone();
+    row.as_object_mut().unwrap().remove("query_graph");
+    app.service
+        .store
+        .put_query_matches(
+            &t2g::store::NewQuery {
+                id: "legacy-query".into(),
+                request_json: json!({"text": "old"}),
+                query_graph: legacy["query_graph"].clone(),
+            },
+            &[t2g::store::NewMatch {
+                id: "legacy-match".into(),
+                place_id: legacy["place"]["id"].as_i64().unwrap(),
+                rank: 1,
+                explanation: row,
+                graph_hash: None,
+            }],
+        )
+        .await
+        .expect("legacy match");
+    let (status, e) = app.get_json("/explain/legacy-match").await;
+    assert_eq!(status, 200, "{e}");
+    assert_eq!(e, legacy);
+
+    // After a restart the explanations come from SQLite: the same, to the last bit, also
+    // the late place's (changed, then deleted) and one never asked for before.
+    let (_, unasked) = app
+        .post_json(
+            "/queries",
+            &json!({"text": "a pizza shop with a neon sign", "k": 3}),
+        )
+        .await;
+    app.stop().await;
+    let app = TestApp::spawn(dir.path(), |_| {}).await;
+    for (c, before) in candidates.iter().zip(&explanations) {
+        let (status, e) = app
+            .get_json(&format!("/explain/{}", c["match_id"].as_str().unwrap()))
+            .await;
+        assert_eq!(status, 200, "{e}");
+        assert_eq!(&e, before);
+    }
+    let (status, e) = app.get_json(&format!("/explain/{late_id}")).await;
+    assert_eq!(status, 200, "{e}");
+    assert_eq!(e, late_explanation);
+    for c in unasked["candidates"].as_array().unwrap() {
+        let (status, e) = app
+            .get_json(&format!("/explain/{}", c["match_id"].as_str().unwrap()))
+            .await;
+        assert_eq!(status, 200, "{e}");
+        assert_eq!(e["explanation"]["score"], c["breakdown"]);
+        assert_eq!(
+            c["matched_nodes"].as_array().unwrap(),
+            &top_matched(&e["explanation"])
+        );
+        let dot = app
+            .client
+            .get(app.url(&format!(
+                "/explain/{}?format=dot",
+                c["match_id"].as_str().unwrap()
+            )))
+            .send()
+            .await
+            .expect("dot");
+        assert_eq!(dot.status(), 200);
+    }
+    app.stop().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn frames_queries_upserts_geo_prior_and_restart() {
     let dir = tempfile::tempdir().expect("tmp");

@@ -10,8 +10,8 @@ use sqlx::sqlite::SqliteConnection;
 use t2g::eval::geo::haversine_m;
 use t2g::graph::SceneGraph;
 use t2g::store::{
-    CaptionKey, FrameKind, JobStatus, NewFrame, NewJob, NewMatch, NewPlace, NewQuery, PlaceFilter,
-    Store, StoreConfig, StoreError, UpsertOutcome, now_ms,
+    CaptionKey, FrameKind, JobStatus, MatchGraph, NewFrame, NewJob, NewMatch, NewPlace, NewQuery,
+    PlaceFilter, Store, StoreConfig, StoreError, UpsertOutcome, now_ms,
 };
 use t2g::traversal::Location;
 use tempfile::TempDir;
@@ -151,7 +151,14 @@ async fn reopen_keeps_data_and_does_not_rerun_migrations() {
         .fetch_one(&mut raw(tmp.path()).await)
         .await
         .unwrap();
-    assert_eq!(applied, 1);
+    let migrations = std::fs::read_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/migrations"))
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .is_ok_and(|e| e.path().extension().is_some_and(|x| x == "sql"))
+        })
+        .count();
+    assert_eq!(applied, migrations as i64, "each migration applied once");
 }
 
 #[tokio::test]
@@ -783,12 +790,14 @@ async fn matches_are_stored_explained_and_pruned() {
             place_id: p.id,
             rank: 1,
             explanation: json!({"score": 0.9, "matched": ["church"]}),
+            graph_hash: None,
         },
         NewMatch {
             id: "m2".into(),
             place_id: 999,
             rank: 2,
             explanation: json!({"score": 0.1}),
+            graph_hash: None,
         },
     ];
     let before = now_ms();
@@ -826,6 +835,87 @@ async fn matches_are_stored_explained_and_pruned() {
         .await
         .unwrap();
     assert_eq!(n, 0);
+}
+
+/// A match refers to its place graph by content hash; each graph is kept once, outlives
+/// its place, and goes with the last match that refers to it.
+#[tokio::test]
+async fn match_graphs_are_kept_once_and_pruned_with_their_last_match() {
+    let tmp = TempDir::new().unwrap();
+    let store = open(tmp.path()).await;
+    let (p, _) = store
+        .upsert_place(&place("t", "k", 0.0, 0.0))
+        .await
+        .unwrap();
+    let hashes = store.place_hashes(&[p.id, 999]).await.unwrap();
+    assert_eq!(hashes.len(), 1);
+    let texts = store.place_graph_texts(&[p.id]).await.unwrap();
+    let (hash, text) = &texts[&p.id];
+    assert_eq!(hash, &hashes[&p.id]);
+    assert_eq!(
+        serde_json::from_str::<serde_json::Value>(text).unwrap(),
+        p.graph
+    );
+    let kept = MatchGraph {
+        content_hash: hash.clone(),
+        graph_json: text.as_str().into(),
+    };
+    let query = |id: &str| NewQuery {
+        id: id.into(),
+        request_json: json!({"text": "a church"}),
+        query_graph: graph(2, "church"),
+    };
+    let matched = |id: &str| NewMatch {
+        id: id.into(),
+        place_id: p.id,
+        rank: 1,
+        explanation: json!({"score": 0.5}),
+        graph_hash: Some(hash.clone()),
+    };
+    let (q1, q2) = (query("q1"), query("q2"));
+    let (m1, m2) = ([matched("m1")], [matched("m2")]);
+    store
+        .put_query_batch(&[(&q1, &m1)], std::slice::from_ref(&kept))
+        .await
+        .unwrap();
+    // Storing the same graph again is no error and keeps one copy.
+    store
+        .put_query_batch(&[(&q2, &m2)], std::slice::from_ref(&kept))
+        .await
+        .unwrap();
+    let count = || async {
+        let (n,): (i64,) = sqlx::query_as("SELECT COUNT(*) FROM match_graphs")
+            .fetch_one(&mut raw(tmp.path()).await)
+            .await
+            .unwrap();
+        n
+    };
+    assert_eq!(count().await, 1);
+    store.delete_place(p.id).await.unwrap();
+    let got = store.get_match("m2").await.unwrap().unwrap();
+    assert_eq!(got.graph_hash.as_deref(), Some(hash.as_str()));
+    assert_eq!(got.place_graph, Some(p.graph.clone()));
+
+    // Pruning q1 keeps the graph (m2 refers to it); pruning q2 too removes it.
+    let created = got.created_at;
+    sqlx::query("UPDATE queries SET created_at = ? WHERE id = 'q1'")
+        .bind(created - 10)
+        .execute(&mut raw(tmp.path()).await)
+        .await
+        .unwrap();
+    assert_eq!(store.prune_matches(created - 5).await.unwrap(), 1);
+    assert_eq!(count().await, 1);
+    assert!(
+        store
+            .get_match("m2")
+            .await
+            .unwrap()
+            .unwrap()
+            .place_graph
+            .is_some()
+    );
+    assert_eq!(store.prune_matches(created + 1).await.unwrap(), 1);
+    assert_eq!(count().await, 0);
 }
 
 #[tokio::test]

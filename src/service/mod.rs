@@ -8,6 +8,7 @@
 pub mod api;
 pub mod config;
 pub mod error;
+pub mod explained;
 pub mod frames;
 pub mod imports;
 pub mod index;
@@ -49,6 +50,8 @@ pub struct Service {
     pub cpu: Semaphore,
     pub imports: imports::ImportRunner,
     pub matches: matches::MatchLog,
+    /// Place graphs of recent results, parsed.
+    pub place_graphs: explained::PlaceGraphCache,
     loaded: OnceLock<Loaded>,
     load_error: OnceLock<String>,
     started: Instant,
@@ -94,6 +97,7 @@ impl Service {
             cpu: Semaphore::new(workers),
             imports: imports::ImportRunner::default(),
             matches,
+            place_graphs: explained::PlaceGraphCache::default(),
             loaded: OnceLock::new(),
             load_error: OnceLock::new(),
             started: Instant::now(),
@@ -151,7 +155,7 @@ impl Service {
                 every.tick().await;
                 let cutoff =
                     crate::store::now_ms() - (retention.matches_hours * 3_600_000.0) as i64;
-                match pruning.store.prune_matches(cutoff).await {
+                match pruning.matches.prune(cutoff).await {
                     Ok(0) => {}
                     Ok(n) => tracing::info!(queries = n, "expired matches pruned"),
                     Err(e) => tracing::warn!(error = %e, "pruning matches failed"),

@@ -1,28 +1,23 @@
 //! `POST /queries` and `GET /explain/{match_id}`: from frames or operator text to ranked
 //! places with their explanations.
 
-use std::collections::HashMap;
 use std::sync::Arc;
 use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
 use super::Service;
-use super::api::{CandidateOut, FrameIn, MatchedNode, QueryIn, QueryOut, Timings};
+use super::api::{FrameIn, QueryIn, QueryOut, Timings};
 use super::error::ServiceError;
 use super::frames::FrameTimings;
+use super::matches::RecentQuery;
+use crate::graph::SceneGraph;
 use crate::graph::stats::stats;
-use crate::graph::{Node, SceneGraph};
 use crate::search::alpha::{AlphaChoice, AlphaStrategy};
-use crate::search::{
-    EngineQuery, ExplainOptions, Explanation, Hit, PlaceMeta, SearchFilter, SearchMode, explain,
-};
-use crate::store::{NewMatch, NewQuery};
+use crate::search::{EngineQuery, Explanation, Hit, PlaceMeta, SearchFilter, SearchMode};
 
 /// Candidates returned when a query names no `k`.
 pub const DEFAULT_K: usize = 10;
-/// Correspondences listed per candidate in the query response.
-const MATCHED_NODES_LISTED: usize = 5;
 
 /// What `GET /explain/{match_id}` returns; stored with the match.
 #[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
@@ -126,58 +121,27 @@ impl Service {
             traversal: input.traversal.clone(),
             geo: input.geo.clone(),
         };
-        let graph = query_graph.clone();
-        let alpha = choice.alpha;
-        let scored = self
-            .cpu(move |s| s.score(&graph, alpha, k, mode, &filter))
+        let query = Arc::new(RecentQuery {
+            id: uuid::Uuid::new_v4().simple().to_string(),
+            graph: query_graph.clone(),
+            alpha: choice.clone(),
+            request: serde_json::to_value(redacted(&input)).unwrap_or_default(),
+            encoder: self.loaded()?.models.encoder_id().to_owned(),
+        });
+        let for_cpu = query.clone();
+        // Embedding, search and the candidates' matched nodes in one trip to the CPU pool;
+        // full explanations are computed when asked for (`GET /explain`).
+        let (scored, ranked) = self
+            .cpu(move |s| {
+                let mut scored = s.score(&for_cpu.graph, for_cpu.alpha.alpha, k, mode, &filter)?;
+                let ranked = s.rank_matches(&for_cpu, std::mem::take(&mut scored.hits))?;
+                Ok((scored, ranked))
+            })
             .await?;
-
-        let explain_started = Instant::now();
-        let ids: Vec<i64> = scored.hits.iter().map(|h| h.meta.id).collect();
-        let graphs = self.store.place_graphs(&ids).await?;
-        let query_id = uuid::Uuid::new_v4().simple().to_string();
-        let graph = query_graph.clone();
-        let hits = scored.hits;
-        let qid = query_id.clone();
-        let choice_for_matches = choice.clone();
-        let explained = self
-            .cpu(move |s| s.explain_hits(&qid, &graph, &choice_for_matches, hits, &graphs))
-            .await?;
-        let explain_ms = ms(explain_started);
-
-        let request_json = serde_json::to_value(redacted(&input)).unwrap_or_default();
-        let mut matches = Vec::with_capacity(explained.len());
-        let mut kept = Vec::with_capacity(explained.len());
-        for (_, m) in &explained {
-            let mut explanation = serde_json::to_value(m).map_err(ServiceError::internal)?;
-            // The query graph is stored once, with the query.
-            if let Some(map) = explanation.as_object_mut() {
-                map.remove("query_graph");
-            }
-            matches.push(NewMatch {
-                id: m.match_id.clone(),
-                place_id: m.place.id,
-                rank: m.rank as i64,
-                explanation,
-            });
-        }
-        let (candidates, stored): (Vec<CandidateOut>, Vec<MatchExplanation>) =
-            explained.into_iter().unzip();
-        for m in stored {
-            kept.push(Arc::new(m));
-        }
-        self.matches
-            .record(
-                NewQuery {
-                    id: query_id.clone(),
-                    request_json,
-                    query_graph: serde_json::to_value(&query_graph)
-                        .map_err(ServiceError::internal)?,
-                },
-                matches,
-                kept,
-            )
-            .await;
+        let explain_ms = ranked.explain_ms;
+        let candidates = ranked.candidates;
+        let query_id = query.id.clone();
+        self.matches.record(query, ranked.matches).await;
 
         let timings = Timings {
             caption_ms: ms_of(frame_timings.caption),
@@ -250,122 +214,12 @@ impl Service {
         })
     }
 
-    /// Explains each hit against its place graph, with phrase-embedding node similarity.
-    fn explain_hits(
-        &self,
-        query_id: &str,
-        query_graph: &SceneGraph,
-        alpha: &AlphaChoice,
-        hits: Vec<Hit>,
-        graphs: &HashMap<i64, serde_json::Value>,
-    ) -> Result<Vec<(CandidateOut, MatchExplanation)>, ServiceError> {
-        let loaded = self.loaded()?;
-        let mut phrases: Vec<String> = query_graph.nodes.iter().map(Node::phrase).collect();
-        let mut place_graphs = Vec::with_capacity(hits.len());
-        for hit in &hits {
-            let graph: SceneGraph = match graphs.get(&hit.meta.id) {
-                Some(v) => serde_json::from_value(v.clone()).map_err(|e| {
-                    ServiceError::Internal(format!("stored graph of place {}: {e}", hit.meta.id))
-                })?,
-                // Deleted between search and explanation: explain against an empty graph.
-                None => SceneGraph::default(),
-            };
-            phrases.extend(graph.nodes.iter().map(Node::phrase));
-            place_graphs.push(graph);
-        }
-        phrases.sort_unstable();
-        phrases.dedup();
-        let refs: Vec<&str> = phrases.iter().map(String::as_str).collect();
-        let vectors = loaded
-            .models
-            .phrases(&refs)
-            .map_err(|e| ServiceError::Internal(format!("phrase vectors: {e:#}")))?;
-        let by_phrase: HashMap<&str, &Vec<f32>> = refs.iter().copied().zip(&vectors).collect();
-        let options = ExplainOptions::default();
-        let mut out = Vec::with_capacity(hits.len());
-        let vectors_of = |g: &SceneGraph| -> HashMap<String, &Vec<f32>> {
-            g.nodes
-                .iter()
-                .filter_map(|n| Some((n.id.clone(), *by_phrase.get(n.phrase().as_str())?)))
-                .collect()
-        };
-        let query_vectors = vectors_of(query_graph);
-        for (rank, (hit, place_graph)) in hits.into_iter().zip(place_graphs).enumerate() {
-            let place_vectors = vectors_of(&place_graph);
-            // `explain` passes (query node, place node); vectors are L2-normalised, so the
-            // cosine is their dot product.
-            let similarity = |q: &Node, p: &Node| -> f64 {
-                match (query_vectors.get(&q.id), place_vectors.get(&p.id)) {
-                    (Some(x), Some(y)) => f64::from(crate::search::dense::dot(x, y)),
-                    _ => 0.0,
-                }
-            };
-            let explanation = explain(
-                query_graph,
-                &place_graph,
-                hit.breakdown,
-                &similarity,
-                &options,
-            );
-            let mut best: Vec<&crate::search::Correspondence> =
-                explanation.correspondences.iter().collect();
-            best.sort_by(|a, b| b.similarity.total_cmp(&a.similarity));
-            let matched_nodes = best
-                .into_iter()
-                .take(MATCHED_NODES_LISTED)
-                .map(|c| MatchedNode {
-                    query_node: c.query_phrase.clone(),
-                    place_node: c.place_phrase.clone(),
-                    similarity: c.similarity,
-                })
-                .collect();
-            let match_id = uuid::Uuid::new_v4().simple().to_string();
-            let candidate = CandidateOut {
-                place_id: hit.meta.id,
-                key: hit.meta.key.clone(),
-                traversal: hit.meta.traversal.clone(),
-                location: hit.meta.location,
-                score: hit.score,
-                semantic: hit.breakdown.semantic,
-                lexical: hit.breakdown.lexical,
-                structural: hit.breakdown.structural,
-                alpha: hit.breakdown.alpha,
-                match_id: match_id.clone(),
-                breakdown: hit.breakdown,
-                geo: hit.geo,
-                matched_nodes,
-            };
-            let stored = MatchExplanation {
-                match_id,
-                query_id: query_id.to_owned(),
-                rank: rank + 1,
-                place: hit.meta,
-                alpha: alpha.clone(),
-                explanation,
-                query_graph: query_graph.clone(),
-                place_graph,
-            };
-            out.push((candidate, stored));
-        }
-        Ok(out)
-    }
-
     /// `GET /explain/{match_id}`.
-    pub async fn explanation(&self, match_id: &str) -> Result<MatchExplanation, ServiceError> {
-        if let Some(recent) = self.matches.recent(match_id) {
-            return Ok((*recent).clone());
-        }
-        let Some(stored) = self.store.get_match(match_id).await? else {
-            return Err(ServiceError::NotFound(format!(
-                "no match {match_id:?} (matches are kept for retention.matches_hours)"
-            )));
-        };
-        let mut value = stored.explanation;
-        if let Some(map) = value.as_object_mut() {
-            map.insert("query_graph".into(), stored.query_graph);
-        }
-        serde_json::from_value(value)
-            .map_err(|e| ServiceError::Internal(format!("stored explanation {match_id}: {e}")))
+    pub async fn explanation(
+        self: &Arc<Self>,
+        match_id: &str,
+    ) -> Result<MatchExplanation, ServiceError> {
+        self.explain_match(match_id).await
     }
 }
 

@@ -1,5 +1,12 @@
-//! Answered queries and their matches, kept so `GET /matches/{id}` can explain a result
-//! after the fact (even when the place has since been deleted).
+//! Answered queries and their matches, kept so `GET /explain/{match_id}` can explain a
+//! result after the fact (even when the place has since changed or been deleted).
+//!
+//! A match keeps what its explanation is computed from: its score parts
+//! (`explanation_json`) and the content hash of its place at query time (`graph_hash`),
+//! whose graph is kept once in `match_graphs` for every match of that content. Matches
+//! written before that scheme keep their full explanation in `explanation_json` and no hash.
+
+use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
@@ -20,6 +27,17 @@ pub struct NewMatch {
     /// 1-based rank in the query's result list.
     pub rank: i64,
     pub explanation: Value,
+    /// Content hash of the place at query time; its graph is a [`MatchGraph`].
+    #[serde(default)]
+    pub graph_hash: Option<String>,
+}
+
+/// A place graph as matches saw it: the stored `graph_json` of the place content with this
+/// hash (`places.content_hash`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MatchGraph {
+    pub content_hash: String,
+    pub graph_json: Arc<str>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -31,6 +49,9 @@ pub struct StoredMatch {
     pub explanation: Value,
     /// The graph of the query this match answered.
     pub query_graph: Value,
+    pub graph_hash: Option<String>,
+    /// The place graph of `graph_hash`, if the match has one and it is kept.
+    pub place_graph: Option<Value>,
     pub created_at: i64,
 }
 
@@ -42,49 +63,100 @@ impl Store {
         query: &NewQuery,
         matches: &[NewMatch],
     ) -> Result<(), StoreError> {
+        self.put_query_batch(&[(query, matches)], &[]).await
+    }
+
+    /// Stores several queries with their matches, and the place graphs they refer to
+    /// (graphs already kept are left as they are), in one transaction: all or nothing.
+    pub async fn put_query_batch(
+        &self,
+        queries: &[(&NewQuery, &[NewMatch])],
+        graphs: &[MatchGraph],
+    ) -> Result<(), StoreError> {
         let now = now_ms();
         let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
-        sqlx::query(
-            "INSERT INTO queries (id, created_at, request_json, query_graph_json) \
-             VALUES (?, ?, ?, ?)",
-        )
-        .bind(&query.id)
-        .bind(now)
-        .bind(json_text(&query.request_json))
-        .bind(json_text(&query.query_graph))
-        .execute(&mut *tx)
-        .await
-        .map_err(|e| StoreError::conflict_or(e, || format!("query {}", query.id)))?;
-        for m in matches {
+        for g in graphs {
             sqlx::query(
-                "INSERT INTO matches (id, query_id, place_id, rank, explanation_json, created_at) \
-                 VALUES (?, ?, ?, ?, ?, ?)",
+                "INSERT OR IGNORE INTO match_graphs (content_hash, graph_json, created_at) \
+                 VALUES (?, ?, ?)",
             )
-            .bind(&m.id)
-            .bind(&query.id)
-            .bind(m.place_id)
-            .bind(m.rank)
-            .bind(json_text(&m.explanation))
+            .bind(&g.content_hash)
+            .bind(&*g.graph_json)
             .bind(now)
             .execute(&mut *tx)
+            .await?;
+        }
+        for (query, matches) in queries {
+            sqlx::query(
+                "INSERT INTO queries (id, created_at, request_json, query_graph_json) \
+                 VALUES (?, ?, ?, ?)",
+            )
+            .bind(&query.id)
+            .bind(now)
+            .bind(json_text(&query.request_json))
+            .bind(json_text(&query.query_graph))
+            .execute(&mut *tx)
             .await
-            .map_err(|e| StoreError::conflict_or(e, || format!("match {}", m.id)))?;
+            .map_err(|e| StoreError::conflict_or(e, || format!("query {}", query.id)))?;
+            for m in *matches {
+                sqlx::query(
+                    "INSERT INTO matches (id, query_id, place_id, rank, explanation_json, \
+                     graph_hash, created_at) VALUES (?, ?, ?, ?, ?, ?, ?)",
+                )
+                .bind(&m.id)
+                .bind(&query.id)
+                .bind(m.place_id)
+                .bind(m.rank)
+                .bind(json_text(&m.explanation))
+                .bind(&m.graph_hash)
+                .bind(now)
+                .execute(&mut *tx)
+                .await
+                .map_err(|e| StoreError::conflict_or(e, || format!("match {}", m.id)))?;
+            }
         }
         tx.commit().await?;
         Ok(())
     }
 
     pub async fn get_match(&self, match_id: &str) -> Result<Option<StoredMatch>, StoreError> {
-        let row: Option<(String, String, i64, i64, String, String, i64)> = sqlx::query_as(
+        type Row = (
+            String,
+            String,
+            i64,
+            i64,
+            String,
+            String,
+            Option<String>,
+            Option<String>,
+            i64,
+        );
+        let row: Option<Row> = sqlx::query_as(
             "SELECT m.id, m.query_id, m.place_id, m.rank, m.explanation_json, \
-             q.query_graph_json, m.created_at \
-             FROM matches m JOIN queries q ON q.id = m.query_id WHERE m.id = ?",
+             q.query_graph_json, m.graph_hash, g.graph_json, m.created_at \
+             FROM matches m JOIN queries q ON q.id = m.query_id \
+             LEFT JOIN match_graphs g ON g.content_hash = m.graph_hash WHERE m.id = ?",
         )
         .bind(match_id)
         .fetch_optional(&self.reader)
         .await?;
-        let Some((id, query_id, place_id, rank, explanation, query_graph, created_at)) = row else {
+        let Some((
+            id,
+            query_id,
+            place_id,
+            rank,
+            explanation,
+            query_graph,
+            graph_hash,
+            place_graph,
+            created_at,
+        )) = row
+        else {
             return Ok(None);
+        };
+        let place_graph = match place_graph {
+            Some(text) => Some(parse_json(&text, || format!("match {id} place graph"))?),
+            None => None,
         };
         Ok(Some(StoredMatch {
             explanation: parse_json(&explanation, || format!("match {id} explanation"))?,
@@ -93,12 +165,14 @@ impl Store {
             query_id,
             place_id,
             rank,
+            graph_hash,
+            place_graph,
             created_at,
         }))
     }
 
-    /// Deletes queries created before `older_than_ms` (unix ms) with their matches; returns
-    /// the number of matches deleted.
+    /// Deletes queries created before `older_than_ms` (unix ms) with their matches, and the
+    /// place graphs no match refers to any more; returns the number of matches deleted.
     pub async fn prune_matches(&self, older_than_ms: i64) -> Result<u64, StoreError> {
         let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
         let (n,): (i64,) = sqlx::query_as(
@@ -112,6 +186,12 @@ impl Store {
             .bind(older_than_ms)
             .execute(&mut *tx)
             .await?;
+        sqlx::query(
+            "DELETE FROM match_graphs WHERE NOT EXISTS \
+             (SELECT 1 FROM matches m WHERE m.graph_hash = match_graphs.content_hash)",
+        )
+        .execute(&mut *tx)
+        .await?;
         tx.commit().await?;
         Ok(u64::try_from(n).unwrap_or(0))
     }

@@ -187,6 +187,48 @@ impl Store {
         Ok(out)
     }
 
+    /// The content hash of each of `ids` (missing ids are left out): a cheap check whether
+    /// a copy of a place graph is still current.
+    pub async fn place_hashes(
+        &self,
+        ids: &[i64],
+    ) -> Result<std::collections::HashMap<i64, String>, StoreError> {
+        let mut out = std::collections::HashMap::with_capacity(ids.len());
+        for chunk in ids.chunks(500) {
+            let placeholders = vec!["?"; chunk.len()].join(",");
+            let sql = format!("SELECT id, content_hash FROM places WHERE id IN ({placeholders})");
+            let mut query = sqlx::query_as::<_, (i64, String)>(&sql);
+            for id in chunk {
+                query = query.bind(id);
+            }
+            out.extend(query.fetch_all(&self.reader).await?);
+        }
+        Ok(out)
+    }
+
+    /// The content hash and the merged graph as stored (JSON text, not parsed) of each of
+    /// `ids` (missing ids are left out).
+    pub async fn place_graph_texts(
+        &self,
+        ids: &[i64],
+    ) -> Result<std::collections::HashMap<i64, (String, String)>, StoreError> {
+        let mut out = std::collections::HashMap::with_capacity(ids.len());
+        for chunk in ids.chunks(500) {
+            let placeholders = vec!["?"; chunk.len()].join(",");
+            let sql = format!(
+                "SELECT id, content_hash, graph_json FROM places WHERE id IN ({placeholders})"
+            );
+            let mut query = sqlx::query_as::<_, (i64, String, String)>(&sql);
+            for id in chunk {
+                query = query.bind(id);
+            }
+            for (id, hash, json) in query.fetch_all(&self.reader).await? {
+                out.insert(id, (hash, json));
+            }
+        }
+        Ok(out)
+    }
+
     /// Deletes a place with its frames and embeddings; `false` if there was none.
     pub async fn delete_place(&self, id: i64) -> Result<bool, StoreError> {
         let result = sqlx::query("DELETE FROM places WHERE id = ?")

@@ -1,0 +1,579 @@
+//! Explanations on demand.
+//!
+//! `POST /queries` computes for each candidate only what its response carries: the strongest
+//! node correspondences (`matched_nodes`, from the same optimal assignment the full
+//! explanation makes). The full explanation (agreeing relations, unmatched objects, shared
+//! shortest-path features, summary) is computed when `GET /explain/{match_id}` asks for it,
+//! from what the match keeps: the query graph and α, the candidate's score parts, and the
+//! place graph as it was at query time (in memory for recent matches; in SQLite, one copy
+//! per place content, for the rest). Explanations are therefore the same as if they had been
+//! computed with the query, also when the place has changed or been deleted since.
+
+use std::collections::HashMap;
+use std::num::NonZeroUsize;
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use lru::LruCache;
+use pathfinding::kuhn_munkres::kuhn_munkres;
+use pathfinding::matrix::Matrix;
+use serde::{Deserialize, Serialize};
+
+use super::Service;
+use super::api::{CandidateOut, MatchedNode};
+use super::error::ServiceError;
+use super::matches::{RecentMatch, RecentQuery};
+use super::query::MatchExplanation;
+use crate::graph::{Node, SceneGraph};
+use crate::search::alpha::AlphaChoice;
+use crate::search::dense::dot;
+use crate::search::{ExplainOptions, Hit, PlaceMeta, ScoreBreakdown, explain};
+use crate::store::Store;
+
+/// Correspondences listed per candidate in the query response.
+const MATCHED_NODES_LISTED: usize = 5;
+/// Place graphs kept parsed in memory.
+const PLACE_GRAPHS_CACHED: usize = 4096;
+/// `explain::assign` scales similarities by this before rounding them for the assignment.
+const WEIGHT_SCALE: f64 = 1e6;
+
+/// A place graph as stored, parsed once and shared by every query that ranks the place.
+#[derive(Debug)]
+pub struct PlaceGraph {
+    /// `places.content_hash`: the version of the place this graph belongs to.
+    pub content_hash: String,
+    pub graph: SceneGraph,
+    /// `places.graph_json` as stored (kept with the matches as is, never re-serialised).
+    pub json: Arc<str>,
+    /// [`Node::phrase`] of each node.
+    pub phrases: Vec<String>,
+}
+
+impl PlaceGraph {
+    fn parse(content_hash: String, json: String) -> Result<Self, serde_json::Error> {
+        let graph: SceneGraph = serde_json::from_str(&json)?;
+        let phrases = graph.nodes.iter().map(Node::phrase).collect();
+        Ok(Self {
+            content_hash,
+            graph,
+            json: json.into(),
+            phrases,
+        })
+    }
+}
+
+/// Parsed place graphs by place id, checked against the stored content hash on every use.
+pub struct PlaceGraphCache {
+    entries: Mutex<LruCache<i64, Arc<PlaceGraph>>>,
+}
+
+impl Default for PlaceGraphCache {
+    fn default() -> Self {
+        Self {
+            entries: Mutex::new(LruCache::new(
+                NonZeroUsize::new(PLACE_GRAPHS_CACHED).unwrap_or(NonZeroUsize::MIN),
+            )),
+        }
+    }
+}
+
+impl PlaceGraphCache {
+    /// The current graph of each of `ids` (`None`: no such place any more). One cheap read
+    /// of the content hashes; graphs are read and parsed only when not cached or outdated.
+    pub async fn get(
+        &self,
+        store: &Store,
+        ids: &[i64],
+    ) -> Result<Vec<Option<Arc<PlaceGraph>>>, ServiceError> {
+        let hashes = store.place_hashes(ids).await?;
+        let mut out: Vec<Option<Arc<PlaceGraph>>> = vec![None; ids.len()];
+        let mut missing: Vec<i64> = Vec::new();
+        {
+            let mut entries = self.lock();
+            for (slot, id) in out.iter_mut().zip(ids) {
+                let Some(hash) = hashes.get(id) else { continue };
+                match entries.get(id) {
+                    Some(entry) if &entry.content_hash == hash => *slot = Some(entry.clone()),
+                    _ => missing.push(*id),
+                }
+            }
+        }
+        if missing.is_empty() {
+            return Ok(out);
+        }
+        let rows = store.place_graph_texts(&missing).await?;
+        let mut fresh: HashMap<i64, Arc<PlaceGraph>> = HashMap::with_capacity(rows.len());
+        for (id, (hash, json)) in rows {
+            let graph = PlaceGraph::parse(hash, json)
+                .map_err(|e| ServiceError::Internal(format!("stored graph of place {id}: {e}")))?;
+            fresh.insert(id, Arc::new(graph));
+        }
+        {
+            let mut entries = self.lock();
+            for (id, graph) in &fresh {
+                entries.put(*id, graph.clone());
+            }
+        }
+        for (slot, id) in out.iter_mut().zip(ids) {
+            if slot.is_none() {
+                // Absent: deleted between the two reads.
+                *slot = fresh.get(id).cloned();
+            }
+        }
+        Ok(out)
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, LruCache<i64, Arc<PlaceGraph>>> {
+        // An entry is inserted whole or not at all: a poisoned lock leaves a usable cache.
+        self.entries.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+/// What a match keeps in `matches.explanation_json` to be explained later.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct MatchSeed {
+    pub place: PlaceMeta,
+    pub alpha: AlphaChoice,
+    /// The candidate's score parts as ranked (the index may have changed since).
+    pub score: ScoreBreakdown,
+    /// The phrase encoder whose vectors gave the node similarities.
+    pub encoder: String,
+}
+
+/// The ranked candidates of one query, and what is kept to explain them.
+pub struct Ranked {
+    pub candidates: Vec<CandidateOut>,
+    pub matches: Vec<Arc<RecentMatch>>,
+    pub explain_ms: f64,
+}
+
+impl Service {
+    /// The response candidates of `hits` with their strongest node correspondences (runs on
+    /// the CPU pool; reads place graphs through the cache).
+    pub(super) fn rank_matches(
+        &self,
+        query: &Arc<RecentQuery>,
+        hits: Vec<Hit>,
+    ) -> Result<Ranked, ServiceError> {
+        let started = Instant::now();
+        let loaded = self.loaded()?;
+        let ids: Vec<i64> = hits.iter().map(|h| h.meta.id).collect();
+        let graphs =
+            tokio::runtime::Handle::current().block_on(self.place_graphs.get(&self.store, &ids))?;
+
+        let query_phrases: Vec<String> = query.graph.nodes.iter().map(Node::phrase).collect();
+        let mut phrases: Vec<&str> = query_phrases.iter().map(String::as_str).collect();
+        for g in graphs.iter().flatten() {
+            phrases.extend(g.phrases.iter().map(String::as_str));
+        }
+        phrases.sort_unstable();
+        phrases.dedup();
+        let vectors = loaded
+            .models
+            .phrases_shared(&phrases)
+            .map_err(|e| ServiceError::Internal(format!("phrase vectors: {e:#}")))?;
+        let by_phrase: HashMap<&str, &[f32]> = phrases
+            .iter()
+            .copied()
+            .zip(vectors.iter().map(|v| &**v))
+            .collect();
+        let lookup = |ps: &[String]| -> Vec<&[f32]> {
+            ps.iter()
+                .map(|p| by_phrase.get(p.as_str()).copied().unwrap_or(&[]))
+                .collect()
+        };
+        let query_vectors = lookup(&query_phrases);
+        let threshold = ExplainOptions::default().threshold;
+
+        let mut candidates = Vec::with_capacity(hits.len());
+        let mut matches = Vec::with_capacity(hits.len());
+        for (rank, (hit, graph)) in hits.into_iter().zip(graphs.iter().cloned()).enumerate() {
+            let matched_nodes = match &graph {
+                Some(g) => {
+                    let place_vectors = lookup(&g.phrases);
+                    top_correspondences(&query_vectors, &place_vectors, threshold)
+                        .into_iter()
+                        .map(|(i, j, similarity)| MatchedNode {
+                            query_node: query_phrases[i].clone(),
+                            place_node: g.phrases[j].clone(),
+                            similarity,
+                        })
+                        .collect()
+                }
+                // Deleted between search and explanation: nothing corresponds.
+                None => Vec::new(),
+            };
+            let match_id = uuid::Uuid::new_v4().simple().to_string();
+            candidates.push(CandidateOut {
+                place_id: hit.meta.id,
+                key: hit.meta.key.clone(),
+                traversal: hit.meta.traversal.clone(),
+                location: hit.meta.location,
+                score: hit.score,
+                semantic: hit.breakdown.semantic,
+                lexical: hit.breakdown.lexical,
+                structural: hit.breakdown.structural,
+                alpha: hit.breakdown.alpha,
+                match_id: match_id.clone(),
+                breakdown: hit.breakdown,
+                geo: hit.geo,
+                matched_nodes,
+            });
+            matches.push(Arc::new(RecentMatch {
+                match_id,
+                query: query.clone(),
+                rank: rank + 1,
+                place: hit.meta,
+                score: hit.breakdown,
+                graph,
+            }));
+        }
+        Ok(Ranked {
+            candidates,
+            matches,
+            explain_ms: started.elapsed().as_secs_f64() * 1e3,
+        })
+    }
+
+    /// `GET /explain/{match_id}`: computed from what the match kept, once, then cached.
+    pub(super) async fn explain_match(
+        self: &Arc<Self>,
+        match_id: &str,
+    ) -> Result<MatchExplanation, ServiceError> {
+        if let Some(done) = self.matches.explained(match_id) {
+            return Ok((*done).clone());
+        }
+        let inputs = match self.matches.recent(match_id) {
+            Some(m) => ExplainInputs {
+                match_id: m.match_id.clone(),
+                query_id: m.query.id.clone(),
+                rank: m.rank,
+                seed: MatchSeed {
+                    place: m.place.clone(),
+                    alpha: m.query.alpha.clone(),
+                    score: m.score,
+                    encoder: m.query.encoder.clone(),
+                },
+                query_graph: m.query.graph.clone(),
+                place_graph: m
+                    .graph
+                    .as_ref()
+                    .map(|g| g.graph.clone())
+                    .unwrap_or_default(),
+            },
+            None => match self.stored_inputs(match_id).await? {
+                Stored::Explained(done) => return Ok(*done),
+                Stored::Inputs(inputs) => *inputs,
+            },
+        };
+        let vectors = self.explanation_vectors(&inputs).await?;
+        let done = self
+            .cpu(move |s| s.compute_explanation(inputs, vectors))
+            .await?;
+        let done = Arc::new(done);
+        self.matches.remember_explained(done.clone());
+        Ok((*done).clone())
+    }
+
+    async fn stored_inputs(&self, match_id: &str) -> Result<Stored, ServiceError> {
+        let Some(stored) = self.store.get_match(match_id).await? else {
+            return Err(ServiceError::NotFound(format!(
+                "no match {match_id:?} (matches are kept for retention.matches_hours)"
+            )));
+        };
+        let corrupt = |what: &str, e: serde_json::Error| {
+            ServiceError::Internal(format!("stored match {match_id}: {what}: {e}"))
+        };
+        let mut value = stored.explanation;
+        if value.get("explanation").is_some() {
+            // Written before explanations were computed on demand: the explanation itself.
+            if let Some(map) = value.as_object_mut() {
+                map.insert("query_graph".into(), stored.query_graph);
+            }
+            let done = serde_json::from_value(value).map_err(|e| corrupt("explanation", e))?;
+            return Ok(Stored::Explained(done));
+        }
+        let seed: MatchSeed = serde_json::from_value(value).map_err(|e| corrupt("seed", e))?;
+        let query_graph: SceneGraph =
+            serde_json::from_value(stored.query_graph).map_err(|e| corrupt("query graph", e))?;
+        let place_graph: SceneGraph = match (&stored.graph_hash, stored.place_graph) {
+            (Some(_), Some(g)) => {
+                serde_json::from_value(g).map_err(|e| corrupt("place graph", e))?
+            }
+            (Some(hash), None) => {
+                return Err(ServiceError::Internal(format!(
+                    "stored match {match_id}: the place graph {hash} is missing"
+                )));
+            }
+            // The place was deleted before the query could read its graph.
+            (None, _) => SceneGraph::default(),
+        };
+        Ok(Stored::Inputs(Box::new(ExplainInputs {
+            match_id: stored.id,
+            query_id: stored.query_id,
+            rank: usize::try_from(stored.rank).unwrap_or(0),
+            seed,
+            query_graph,
+            place_graph,
+        })))
+    }
+
+    /// The phrase vectors of both graphs: from the encoder the match was made with (its
+    /// vectors are in the phrase table) when another one is loaded now, else the current one.
+    async fn explanation_vectors(
+        &self,
+        inputs: &ExplainInputs,
+    ) -> Result<Option<HashMap<String, Vec<f32>>>, ServiceError> {
+        let loaded = self.loaded()?;
+        if inputs.seed.encoder == loaded.models.encoder_id() {
+            return Ok(None);
+        }
+        let phrases = inputs.phrases();
+        let found = self
+            .store
+            .phrase_vectors(&inputs.seed.encoder, &phrases)
+            .await?;
+        Ok((found.len() == phrases.len()).then_some(found))
+    }
+
+    fn compute_explanation(
+        &self,
+        inputs: ExplainInputs,
+        stored_vectors: Option<HashMap<String, Vec<f32>>>,
+    ) -> Result<MatchExplanation, ServiceError> {
+        let loaded = self.loaded()?;
+        let phrases = inputs.phrases();
+        let vectors: HashMap<String, Arc<[f32]>> = match stored_vectors {
+            Some(found) => found.into_iter().map(|(p, v)| (p, v.into())).collect(),
+            None => {
+                let refs: Vec<&str> = phrases.iter().map(String::as_str).collect();
+                let vectors = loaded
+                    .models
+                    .phrases_shared(&refs)
+                    .map_err(|e| ServiceError::Internal(format!("phrase vectors: {e:#}")))?;
+                phrases.into_iter().zip(vectors).collect()
+            }
+        };
+        let of = |g: &SceneGraph| -> HashMap<String, Arc<[f32]>> {
+            g.nodes
+                .iter()
+                .filter_map(|n| Some((n.id.clone(), vectors.get(&n.phrase())?.clone())))
+                .collect()
+        };
+        let (query_vectors, place_vectors) = (of(&inputs.query_graph), of(&inputs.place_graph));
+        // `explain` passes (query node, place node); vectors are L2-normalised, so the
+        // cosine is their dot product.
+        let similarity = |q: &Node, p: &Node| -> f64 {
+            match (query_vectors.get(&q.id), place_vectors.get(&p.id)) {
+                (Some(x), Some(y)) => f64::from(dot(x, y)),
+                _ => 0.0,
+            }
+        };
+        let explanation = explain(
+            &inputs.query_graph,
+            &inputs.place_graph,
+            inputs.seed.score,
+            &similarity,
+            &ExplainOptions::default(),
+        );
+        Ok(MatchExplanation {
+            match_id: inputs.match_id,
+            query_id: inputs.query_id,
+            rank: inputs.rank,
+            place: inputs.seed.place,
+            alpha: inputs.seed.alpha,
+            explanation,
+            query_graph: inputs.query_graph,
+            place_graph: inputs.place_graph,
+        })
+    }
+}
+
+enum Stored {
+    Explained(Box<MatchExplanation>),
+    Inputs(Box<ExplainInputs>),
+}
+
+/// Everything an explanation is computed from.
+struct ExplainInputs {
+    match_id: String,
+    query_id: String,
+    rank: usize,
+    seed: MatchSeed,
+    query_graph: SceneGraph,
+    place_graph: SceneGraph,
+}
+
+impl ExplainInputs {
+    /// The distinct node phrases of both graphs.
+    fn phrases(&self) -> Vec<String> {
+        let mut phrases: Vec<String> = self
+            .query_graph
+            .nodes
+            .iter()
+            .chain(&self.place_graph.nodes)
+            .map(Node::phrase)
+            .collect();
+        phrases.sort_unstable();
+        phrases.dedup();
+        phrases
+    }
+}
+
+/// The [`MATCHED_NODES_LISTED`] strongest correspondences `(query node, place node,
+/// similarity)` of the optimal one-to-one assignment, exactly as [`explain`] finds them
+/// (the same integer weights, orientation and threshold), strongest first (ties in query
+/// order). An empty vector scores 0 with everything.
+pub fn top_correspondences(
+    query: &[&[f32]],
+    place: &[&[f32]],
+    threshold: f64,
+) -> Vec<(usize, usize, f64)> {
+    let (rows, cols) = (query.len(), place.len());
+    if rows == 0 || cols == 0 {
+        return Vec::new();
+    }
+    let sim: Vec<f64> = query
+        .iter()
+        .flat_map(|q| {
+            place.iter().map(move |p| {
+                if q.is_empty() || p.is_empty() {
+                    0.0
+                } else {
+                    f64::from(dot(q, p))
+                }
+            })
+        })
+        .collect();
+    let at = |i: usize, j: usize| sim[i * cols + j];
+    let weight = |i: usize, j: usize| -> i64 {
+        let s = at(i, j);
+        let s = if s.is_finite() {
+            s.clamp(-1.0, 1.0)
+        } else {
+            0.0
+        };
+        (s * WEIGHT_SCALE).round() as i64
+    };
+    let pairs: Vec<(usize, usize)> = if rows <= cols {
+        let m = Matrix::from_fn(rows, cols, |(i, j)| weight(i, j));
+        let (_, assignment) = kuhn_munkres(&m);
+        assignment.into_iter().enumerate().collect()
+    } else {
+        // kuhn_munkres needs rows ≤ columns: assign place nodes to query nodes instead.
+        let m = Matrix::from_fn(cols, rows, |(j, i)| weight(i, j));
+        let (_, assignment) = kuhn_munkres(&m);
+        let mut pairs: Vec<(usize, usize)> = assignment
+            .into_iter()
+            .enumerate()
+            .map(|(j, i)| (i, j))
+            .collect();
+        pairs.sort_unstable();
+        pairs
+    };
+    let mut found: Vec<(usize, usize, f64)> = pairs
+        .into_iter()
+        .map(|(i, j)| (i, j, at(i, j)))
+        .filter(|&(_, _, s)| s.is_finite() && s >= threshold)
+        .collect();
+    // Stable: equal similarities stay in query order, as the response always listed them.
+    found.sort_by(|a, b| b.2.total_cmp(&a.2));
+    found.truncate(MATCHED_NODES_LISTED);
+    found
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::encode::gat::{HashedBagOfWords, PhraseFeatures};
+    use crate::graph::{Edge, SceneGraph};
+
+    fn graph(nodes: &[(&str, &[&str])], edges: &[(usize, usize, &str)]) -> SceneGraph {
+        SceneGraph {
+            nodes: nodes
+                .iter()
+                .enumerate()
+                .map(|(i, (label, attributes))| Node {
+                    id: format!("n{i}"),
+                    label: (*label).to_owned(),
+                    attributes: attributes.iter().map(|a| (*a).to_owned()).collect(),
+                    frames: Vec::new(),
+                })
+                .collect(),
+            edges: edges
+                .iter()
+                .map(|(s, t, r)| Edge::new(format!("n{s}"), format!("n{t}"), *r))
+                .collect(),
+        }
+    }
+
+    /// The listed correspondences are the strongest of the full explanation's, in order.
+    #[test]
+    fn top_correspondences_are_those_of_the_full_explanation() {
+        let features = HashedBagOfWords::new(64);
+        let labels = [
+            "church",
+            "tree",
+            "sign",
+            "building",
+            "street light",
+            "fence",
+            "bench",
+            "shop",
+        ];
+        let attrs = [
+            "red", "brick", "tall", "green", "white", "old", "small", "metal",
+        ];
+        let mut checked = 0;
+        for seed in 0..60usize {
+            let pick = |k: usize, n: usize| -> Vec<(&str, &[&str])> {
+                (0..n)
+                    .map(|i| {
+                        let l = labels[(seed * 7 + k * 3 + i * 5) % labels.len()];
+                        let a = (seed + k + i) % attrs.len();
+                        (l, &attrs[a..(a + 1 + (seed + i) % 2).min(attrs.len())])
+                    })
+                    .collect()
+            };
+            let q_nodes = pick(1, 1 + seed % 6);
+            let p_nodes = pick(2, 1 + (seed / 2) % 9);
+            let query = graph(&q_nodes, &[(0, q_nodes.len() - 1, "next to")]);
+            let place = graph(&p_nodes, &[]);
+            let vector = |n: &Node| features.features(&[&n.phrase()]).unwrap().remove(0);
+            let qv: Vec<Vec<f32>> = query.nodes.iter().map(vector).collect();
+            let pv: Vec<Vec<f32>> = place.nodes.iter().map(vector).collect();
+            let q_refs: Vec<&[f32]> = qv.iter().map(Vec::as_slice).collect();
+            let p_refs: Vec<&[f32]> = pv.iter().map(Vec::as_slice).collect();
+            let index = |g: &SceneGraph, id: &str| g.nodes.iter().position(|n| n.id == id).unwrap();
+            let similarity = |q: &Node, p: &Node| {
+                f64::from(dot(&qv[index(&query, &q.id)], &pv[index(&place, &p.id)]))
+            };
+            let score = ScoreBreakdown::new(0.5, 0.5, 0.9).unwrap();
+            let options = ExplainOptions::default();
+            let full = explain(&query, &place, score, &similarity, &options);
+            let mut best: Vec<_> = full.correspondences.iter().collect();
+            best.sort_by(|a, b| b.similarity.total_cmp(&a.similarity));
+            let expected: Vec<(String, String, f64)> = best
+                .into_iter()
+                .take(MATCHED_NODES_LISTED)
+                .map(|c| (c.query_node.clone(), c.place_node.clone(), c.similarity))
+                .collect();
+            let got: Vec<(String, String, f64)> =
+                top_correspondences(&q_refs, &p_refs, options.threshold)
+                    .into_iter()
+                    .map(|(i, j, s)| (query.nodes[i].id.clone(), place.nodes[j].id.clone(), s))
+                    .collect();
+            assert_eq!(got, expected, "seed {seed}");
+            checked += usize::from(!expected.is_empty());
+        }
+        assert!(checked > 20, "too few pairs had correspondences: {checked}");
+    }
+
+    #[test]
+    fn nothing_corresponds_to_an_empty_graph() {
+        let v = [1.0f32, 0.0];
+        assert!(top_correspondences(&[&v], &[], 0.5).is_empty());
+        assert!(top_correspondences(&[], &[&v], 0.5).is_empty());
+        assert_eq!(top_correspondences(&[&v], &[&[]], 0.5), vec![]);
+    }
+}
