@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Load check of the HTTP service with oha (crates.io: `cargo install oha --locked`): a release
+# Load check of the HTTP service with oha (`cargo install oha --locked`): a release
 # `t2g serve` holding the Street360Loc train places (5001) answers operator text queries (the
 # first descriptions of the 500 validation queries, one JSON body per line, sent in turn with
 # `oha -Z`) over 16 connections, in two measured phases after a warm-up:
@@ -13,6 +13,7 @@
 #   T2G_LOAD_BIN=/tmp/t2g scripts/load-test.sh # this binary instead of building one
 #   T2G_LOAD_DATA=DIR scripts/load-test.sh     # start from a copy of DIR (a --data-dir that
 #                                              # already holds the places: no import)
+#   T2G_LOAD_CONFIG=FILE scripts/load-test.sh  # serve with --config FILE
 #
 # Prints one line per phase (requests/s, p50/p90/p99 in ms, non-2xx and failed requests) and
 # fails if any request was not answered 2xx (the server's log is then shown; oha ends the
@@ -49,7 +50,7 @@ PY
 if [ -n "${T2G_LOAD_DATA:-}" ]; then
   cp -r "$T2G_LOAD_DATA" "$dir/data"
 fi
-T2G_LOG=warn "$bin" serve --addr "127.0.0.1:$port" --data-dir "$dir/data" 2>"$dir/serve.log" &
+T2G_LOG=warn "$bin" serve ${T2G_LOAD_CONFIG:+--config "$T2G_LOAD_CONFIG"} --addr "127.0.0.1:$port" --data-dir "$dir/data" 2>"$dir/serve.log" &
 server=$!
 trap 'kill $server 2>/dev/null; wait $server 2>/dev/null; rm -rf "$dir"' EXIT
 base="http://127.0.0.1:$port"
