@@ -290,11 +290,22 @@ fn inverse_relation(r: &str) -> Option<&'static str> {
 
 /// Optimal assignment: `(query index, place index)` pairs maximising total similarity.
 fn assign(sim: &[Vec<f64>], rows: usize, cols: usize) -> Vec<(usize, usize)> {
+    assign_by(rows, cols, |i, j| sim[i][j])
+}
+
+/// Optimal assignment of `rows` query nodes to `cols` place nodes maximising the total of
+/// `at(query, place)` (Kuhn–Munkres on integer weights; non-finite similarities count as 0),
+/// as `(query index, place index)` pairs in query order.
+pub fn assign_by(
+    rows: usize,
+    cols: usize,
+    at: impl Fn(usize, usize) -> f64,
+) -> Vec<(usize, usize)> {
     if rows == 0 || cols == 0 {
         return Vec::new();
     }
     let weight = |i: usize, j: usize| -> i64 {
-        let s = sim[i][j];
+        let s = at(i, j);
         let s = if s.is_finite() {
             s.clamp(-1.0, 1.0)
         } else {

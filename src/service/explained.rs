@@ -15,8 +15,6 @@ use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use lru::LruCache;
-use pathfinding::kuhn_munkres::kuhn_munkres;
-use pathfinding::matrix::Matrix;
 use serde::{Deserialize, Serialize};
 
 use super::Service;
@@ -34,8 +32,6 @@ use crate::store::Store;
 const MATCHED_NODES_LISTED: usize = 5;
 /// Place graphs kept parsed in memory.
 const PLACE_GRAPHS_CACHED: usize = 4096;
-/// `explain::assign` scales similarities by this before rounding them for the assignment.
-const WEIGHT_SCALE: f64 = 1e6;
 
 /// A place graph as stored, parsed once and shared by every query that ranks the place.
 #[derive(Debug)]
@@ -446,31 +442,7 @@ pub fn top_correspondences(
         })
         .collect();
     let at = |i: usize, j: usize| sim[i * cols + j];
-    let weight = |i: usize, j: usize| -> i64 {
-        let s = at(i, j);
-        let s = if s.is_finite() {
-            s.clamp(-1.0, 1.0)
-        } else {
-            0.0
-        };
-        (s * WEIGHT_SCALE).round() as i64
-    };
-    let pairs: Vec<(usize, usize)> = if rows <= cols {
-        let m = Matrix::from_fn(rows, cols, |(i, j)| weight(i, j));
-        let (_, assignment) = kuhn_munkres(&m);
-        assignment.into_iter().enumerate().collect()
-    } else {
-        // kuhn_munkres needs rows ≤ columns: assign place nodes to query nodes instead.
-        let m = Matrix::from_fn(cols, rows, |(j, i)| weight(i, j));
-        let (_, assignment) = kuhn_munkres(&m);
-        let mut pairs: Vec<(usize, usize)> = assignment
-            .into_iter()
-            .enumerate()
-            .map(|(j, i)| (i, j))
-            .collect();
-        pairs.sort_unstable();
-        pairs
-    };
+    let pairs = crate::search::explain::assign_by(rows, cols, at);
     let mut found: Vec<(usize, usize, f64)> = pairs
         .into_iter()
         .map(|(i, j)| (i, j, at(i, j)))
