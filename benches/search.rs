@@ -132,8 +132,9 @@ fn bench(c: &mut Criterion) {
         let f = SearchFilter::default();
         let mut identical = 0;
         let mut scored = Vec::new();
-        let mut survivors = Vec::new();
-        let mut visited = Vec::new();
+        let mut opened = Vec::new();
+        let mut entries = Vec::new();
+        let mut groups = 0;
         let mut fast_ms = Vec::new();
         let mut exact_ms = Vec::new();
         for q in &data.queries {
@@ -144,8 +145,9 @@ fn bench(c: &mut Criterion) {
             let (fast, s) = engine.search(q, 10, SearchMode::Fast, &f).expect("fast");
             fast_ms.push(t.elapsed().as_secs_f64() * 1e3);
             scored.push(s.scored as f64);
-            survivors.push(s.survivors as f64);
-            visited.push(s.postings_visited as f64);
+            opened.push(s.groups_opened as f64);
+            entries.push(s.bound_entries as f64);
+            groups = s.groups;
             if exact
                 .iter()
                 .map(|h| h.meta.id)
@@ -158,14 +160,14 @@ fn bench(c: &mut Criterion) {
         eprintln!(
             "search bench: {n} places, build {build_s:.1} s, {} B/place; fast vs exact top-10 \
              identical for {identical}/{} queries ({:.1}%); median places scored in fast mode \
-             {:.0} (max-score survivors {:.0}, postings walked {:.0}); single-pass medians \
+             {:.0} (groups opened {:.0} of {groups}, term maxima summed {:.0}); single-pass medians \
              fast {:.3} ms, exact {:.3} ms",
             stats.bytes_per_place,
             data.queries.len(),
             100.0 * identical as f64 / data.queries.len() as f64,
             median(scored),
-            median(survivors),
-            median(visited),
+            median(opened),
+            median(entries),
             median(fast_ms),
             median(exact_ms),
         );

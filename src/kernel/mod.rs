@@ -15,6 +15,7 @@
 //! - [`key`]: stable 64-bit feature keys (FNV-1a, specified byte layout).
 //! - [`feature_map`]: the sparse, sorted, L2-normalised feature map.
 //! - [`similarity`]: pairwise and batch kernels.
+//! - [`table`]: a query's weights as a probe table, for scoring many candidates.
 //! - [`explain`]: human-readable shared features.
 
 pub mod explain;
@@ -23,6 +24,7 @@ pub mod graph;
 pub mod key;
 pub mod paths;
 pub mod similarity;
+pub mod table;
 
 pub use explain::{SharedFeature, shared_features};
 pub use feature_map::SpFeatureMap;

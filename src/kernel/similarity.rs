@@ -1,6 +1,7 @@
 //! Pairwise and batch shortest-path kernels.
 
 use super::SpFeatureMap;
+use super::table::WeightTable;
 use crate::graph::SceneGraph;
 
 /// Normalised SP kernel (cosine) of two scene graphs, undirected view; 0 when either graph
@@ -36,7 +37,7 @@ pub fn sp_kernel_batch_into(query: &SpFeatureMap, candidates: &[SpFeatureMap], o
         out.resize(candidates.len(), 0.0);
         return;
     }
-    let table = QueryTable::new(query.entries());
+    let table = WeightTable::new(query.entries());
     out.extend(candidates.iter().map(|c| {
         let mut sum = 0.0;
         for &(k, w) in c.entries() {
@@ -50,13 +51,13 @@ pub fn sp_kernel_batch_into(query: &SpFeatureMap, candidates: &[SpFeatureMap], o
 /// engine's rescoring): bit-identical to [`SpFeatureMap::dot`], as in [`sp_kernel_batch`].
 #[derive(Debug, Clone)]
 pub struct SpQuery {
-    table: Option<QueryTable>,
+    table: Option<WeightTable>,
 }
 
 impl SpQuery {
     pub fn new(query: &SpFeatureMap) -> Self {
         Self {
-            table: (!query.is_empty()).then(|| QueryTable::new(query.entries())),
+            table: (!query.is_empty()).then(|| WeightTable::new(query.entries())),
         }
     }
 
@@ -70,57 +71,6 @@ impl SpQuery {
             sum += table.get(k) * w;
         }
         sum.min(1.0)
-    }
-}
-
-/// Open-addressing (linear probing) map from feature key to query weight. An empty slot
-/// has weight 0 (real weights are > 0).
-#[derive(Debug, Clone)]
-struct QueryTable {
-    slots: Vec<(u64, f64)>,
-    mask: usize,
-    shift: u32,
-}
-
-impl QueryTable {
-    fn new(entries: &[(u64, f64)]) -> Self {
-        let capacity = (entries.len() * 8).next_power_of_two().max(16);
-        let mut table = Self {
-            slots: vec![(0, 0.0); capacity],
-            mask: capacity - 1,
-            shift: 64 - capacity.trailing_zeros(),
-        };
-        for &(k, w) in entries {
-            let mut i = table.slot(k);
-            while table.slots[i].1 != 0.0 {
-                i = (i + 1) & table.mask;
-            }
-            table.slots[i] = (k, w);
-        }
-        table
-    }
-
-    /// Fibonacci hashing of the (already hashed) key: the top bits select the slot.
-    #[inline]
-    fn slot(&self, key: u64) -> usize {
-        (key.wrapping_mul(0x9e37_79b9_7f4a_7c15) >> self.shift) as usize
-    }
-
-    /// The query weight of `key`, or 0.
-    ///
-    /// Hit or miss is unpredictable, so it is not branched on: the loop exits on "hit or
-    /// empty slot" (almost always true at the first probe) and the result is a select.
-    #[inline]
-    fn get(&self, key: u64) -> f64 {
-        let mut i = self.slot(key);
-        loop {
-            let (k, w) = self.slots[i];
-            let hit = k == key;
-            if hit | (w == 0.0) {
-                return if hit { w } else { 0.0 };
-            }
-            i = (i + 1) & self.mask;
-        }
     }
 }
 

@@ -45,10 +45,6 @@ pub struct SearchConfig {
     /// Fast mode: nearest neighbours taken from HNSW and scored exactly before the bound
     /// check admits the remaining places that could still rank.
     pub candidates: usize,
-    /// Fast mode: postings entries walked per query to accumulate every place's sparse score
-    /// (lexical + structural). Within it the walk is complete and fast mode's bound certified;
-    /// past it only the rarest terms are walked and their best places join the candidates.
-    pub max_postings: usize,
     /// Indexes, or filtered subsets (traversal, geographic radius), of at most this many
     /// places are scored exactly even in fast mode.
     pub exact_below: usize,
@@ -67,7 +63,6 @@ impl Default for SearchConfig {
             view_weight: 0.7,
             max_views: 8,
             candidates: 100,
-            max_postings: 4_000_000,
             exact_below: 4096,
             max_k: 100,
             hnsw: HnswConfig::default(),

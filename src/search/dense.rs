@@ -59,19 +59,42 @@ impl Distance<f32> for UnitDot {
     }
 }
 
+/// Dot product of two embeddings.
+///
+/// 32 independent accumulators: an accumulator's additions form a dependency chain, so with
+/// fewer the loop waits on add latency rather than filling the vector units. The lanes add in
+/// the same order whatever the vector width, so the AVX2 build (chosen at run time) and the
+/// portable one return the same bits.
 pub fn dot(a: &[f32], b: &[f32]) -> f32 {
-    // Eight independent accumulators let the compiler vectorise without fast-math.
-    let mut acc = [0.0f32; 8];
-    let chunks = a.len() / 8;
-    for c in 0..chunks {
-        let (x, y) = (&a[c * 8..c * 8 + 8], &b[c * 8..c * 8 + 8]);
-        for i in 0..8 {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        return unsafe { dot_avx2(a, b) };
+    }
+    dot_lanes(a, b)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
+    dot_lanes(a, b)
+}
+
+#[inline(always)]
+fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
+    const LANES: usize = 32;
+    let n = a.len().min(b.len());
+    let mut acc = [0.0f32; LANES];
+    let (ca, cb) = (a[..n].chunks_exact(LANES), b[..n].chunks_exact(LANES));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for i in 0..LANES {
             acc[i] += x[i] * y[i];
         }
     }
     let mut sum: f32 = acc.iter().sum();
-    for i in chunks * 8..a.len().min(b.len()) {
-        sum += a[i] * b[i];
+    for (x, y) in ra.iter().zip(rb) {
+        sum += x * y;
     }
     sum
 }
@@ -108,6 +131,15 @@ impl DenseIndex {
 
     pub fn dim(&self) -> usize {
         self.dim
+    }
+
+    /// Slots pushed so far.
+    pub fn len(&self) -> usize {
+        self.slots
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.slots == 0
     }
 
     /// Appends the embedding of the next slot (the caller checks the dimension).
@@ -164,7 +196,7 @@ impl DenseIndex {
     }
 }
 
-fn new_hnsw(config: &HnswConfig, capacity: usize) -> Hnsw<'static, f32, UnitDot> {
+pub(super) fn new_hnsw(config: &HnswConfig, capacity: usize) -> Hnsw<'static, f32, UnitDot> {
     let mut hnsw = Hnsw::new(
         config.max_connections,
         capacity.max(1024),
@@ -174,4 +206,37 @@ fn new_hnsw(config: &HnswConfig, capacity: usize) -> Hnsw<'static, f32, UnitDot>
     );
     hnsw.set_searching_mode(false);
     hnsw
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dot_matches_a_wide_reference_and_every_build_gives_the_same_bits() {
+        for n in [0usize, 1, 7, 31, 32, 33, 100, 1024] {
+            let a: Vec<f32> = (0..n)
+                .map(|i| ((i * 37 % 101) as f32 - 50.0) / 64.0)
+                .collect();
+            let b: Vec<f32> = (0..n)
+                .map(|i| ((i * 53 % 97) as f32 - 48.0) / 32.0)
+                .collect();
+            let wide: f64 = a
+                .iter()
+                .zip(&b)
+                .map(|(x, y)| f64::from(*x) * f64::from(*y))
+                .sum();
+            let got = dot(&a, &b);
+            assert!(
+                (f64::from(got) - wide).abs() < 1e-4 * (1.0 + wide.abs()),
+                "{n}"
+            );
+            assert_eq!(got.to_bits(), dot_lanes(&a, &b).to_bits(), "{n}");
+        }
+        assert_eq!(
+            dot(&[1.0, 2.0, 3.0], &[4.0, 5.0]),
+            14.0,
+            "the shorter length"
+        );
+    }
 }

@@ -3,13 +3,12 @@
 //! `α·[(1−λ)·cos(z_q, z_p) + λ·lexical] + (1−α)·SP(G_q, G_p)`, where `lexical` mixes the
 //! merged graphs' TF-IDF with the views' side by side (see [`super::views`]).
 //!
-//! Exact mode scores every place. Fast mode takes candidates from HNSW over the embeddings,
-//! scores them exactly (they set the k-th score to beat), then accumulates every place's
-//! sparse part (lexical + structural) over the inverted indexes (see [`super::sparse`]). When
-//! that walk fits its budget the sparse scores are exact, and a place is scored only if its
-//! bound (cosine ≤ 1, then its real cosine) can still reach the k-th best: fast mode then
-//! returns exactly the exact top k. Past the budget, the places with the most rare evidence
-//! join the candidates instead. The scores fast mode returns are always the exact ones.
+//! Exact mode scores every place. Fast mode takes candidates from HNSW over the embeddings and
+//! scores them exactly (they set the k-th score to beat); then it bounds every group of
+//! similar places (see [`super::groups`]) and opens only the groups whose bound can still reach
+//! the k-th best, best bound first. In an open group a member's real cosine tightens the bound
+//! before it is scored in full. Fast mode so returns exactly the exact top k, and the scores it
+//! returns are always the exact ones.
 //!
 //! Places are numbered by *slot* in insertion order. Replacing or removing a place leaves a
 //! tombstone (HNSW cannot delete); [`Engine::compact`] rebuilds without them.
@@ -23,8 +22,8 @@ use super::config::{SearchConfig, SearchMode};
 use super::dense::DenseIndex;
 use super::explain::{ExplainError, ScoreBreakdown};
 use super::geo::{GeoEvidence, GeoPrior};
+use super::groups::{Groups, TermMaxima};
 use super::lexical::{LexicalIndex, LexicalQuery, TermCounts};
-use super::sparse::{self, Postings, SparseTerm};
 use super::structural::{self, StructuralIndex};
 use super::views::{ViewEvidence, ViewIndex, ViewQuery, ViewTerms};
 use crate::graph::SceneGraph;
@@ -139,9 +138,11 @@ pub struct SearchStats {
     pub mode: &'static str,
     /// Places scored exactly.
     pub scored: usize,
-    /// Fast mode: places reached by the essential terms' postings, and entries walked.
-    pub survivors: usize,
-    pub postings_visited: usize,
+    /// Fast mode: groups of similar places whose bound was computed, and those opened.
+    pub groups: usize,
+    pub groups_opened: usize,
+    /// Fast mode: `(group, term maximum)` entries summed into the groups' bounds.
+    pub bound_entries: usize,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -164,7 +165,19 @@ pub struct Engine {
     lexical: LexicalIndex,
     views: ViewIndex,
     structural: StructuralIndex,
+    groups: Groups,
+    maxima: Maxima,
+    /// Whether `maxima` predate the last change to the groups or the sparse weights.
+    maxima_stale: bool,
     tombstones: usize,
+}
+
+/// Per sparse index, the groups' term maxima.
+#[derive(Debug, Clone, Default)]
+struct Maxima {
+    place: TermMaxima,
+    views: Vec<TermMaxima>,
+    structural: TermMaxima,
 }
 
 impl std::fmt::Debug for Engine {
@@ -189,6 +202,7 @@ impl Engine {
     ) -> Self {
         let dense = DenseIndex::new(dim, config.hnsw.clone(), capacity);
         let views = ViewIndex::new(lexical_options(), config.max_views);
+        let groups = Groups::new(dim, &config.hnsw);
         Self {
             config,
             labelled,
@@ -200,6 +214,9 @@ impl Engine {
             lexical: LexicalIndex::new(lexical_options()),
             views,
             structural: StructuralIndex::default(),
+            groups,
+            maxima: Maxima::default(),
+            maxima_stale: true,
             tombstones: 0,
         }
     }
@@ -228,6 +245,7 @@ impl Engine {
             embeddings.push(p.embedding);
         }
         engine.dense.extend(&embeddings);
+        engine.groups.form(&engine.dense);
         engine.refresh();
         Ok(engine)
     }
@@ -270,7 +288,13 @@ impl Engine {
             tombstones: self.tombstones,
             dim: self.dim(),
             bytes_per_place: self.dense.bytes_per_slot()
-                + (sp + meta + self.lexical.bytes() + self.views.bytes() + self.structural.bytes())
+                + (sp
+                    + meta
+                    + self.lexical.bytes()
+                    + self.views.bytes()
+                    + self.structural.bytes()
+                    + self.groups.bytes()
+                    + self.maxima.bytes())
                     / live,
         }
     }
@@ -295,6 +319,8 @@ impl Engine {
             self.tombstone(old);
         }
         let slot = self.dense.push(&place.embedding);
+        self.groups.assign(slot, &place.embedding);
+        self.maxima_stale = true;
         self.lexical.insert(slot, &place.terms);
         self.views.insert(slot, &place.views);
         self.structural.insert(slot, &place.sp);
@@ -344,6 +370,9 @@ impl Engine {
             .map(|&s| self.dense.embedding(s).to_vec())
             .collect();
         dense.extend(&embeddings);
+        self.groups = Groups::new(self.dim(), &self.config.hnsw);
+        self.groups.form(&dense);
+        self.maxima_stale = true;
         self.lexical = self.lexical.compacted(&keep);
         self.views = self.views.compacted(&keep);
         self.structural = self.structural.compacted(&keep, &self.sp);
@@ -365,13 +394,28 @@ impl Engine {
 
     /// True when lexical weights must be recomputed ([`Engine::refresh`]) before searching.
     pub fn needs_refresh(&self) -> bool {
-        self.lexical.is_dirty() || self.views.is_dirty()
+        self.maxima_stale || self.lexical.is_dirty() || self.views.is_dirty()
     }
 
-    /// Recomputes idf-dependent lexical weights after inserts or removals.
+    /// Recomputes idf-dependent lexical weights, and the groups' term maxima, after inserts
+    /// or removals.
     pub fn refresh(&mut self) {
+        if !self.needs_refresh() {
+            return;
+        }
         self.lexical.refresh();
         self.views.refresh();
+        self.maxima = Maxima {
+            place: TermMaxima::build(self.lexical.postings(), &self.groups),
+            views: self
+                .views
+                .indexes()
+                .iter()
+                .map(|ix| TermMaxima::build(ix.postings(), &self.groups))
+                .collect(),
+            structural: TermMaxima::build(self.structural.postings(), &self.groups),
+        };
+        self.maxima_stale = false;
     }
 
     /// The exact fused score of `query` against the place with `id`.
@@ -485,7 +529,7 @@ impl Engine {
         };
         let mut top = TopK::new(k);
         let mut scored = 0;
-        let (mut survivors, mut postings_visited) = (0, 0);
+        let (mut groups, mut groups_opened, mut bound_entries) = (0, 0, 0);
         let mut consider = |slot: usize, top: &mut TopK| -> Result<(), EngineError> {
             if let Some(hit) = self.hit(query, &lq, &spq, slot, filter)? {
                 scored += 1;
@@ -498,14 +542,9 @@ impl Engine {
                 consider(slot, &mut top)?;
             }
         } else {
-            // Candidates from HNSW, scored exactly; then the places the sparse walk says could
-            // still rank (see the module docs).
+            // Candidates from HNSW, scored exactly: they set the k-th score to beat.
             let limit = self.config.candidates.max(k) * if restricted { 4 } else { 1 };
             let candidates = self.dense.candidates(&query.embedding, limit);
-            // HNSW is approximate, and among near-duplicates it misses places whose cosine
-            // beats its candidates' by a hair; its candidates only seed the k-th score. The
-            // other places are bounded with cos ≤ 1, and one passing that bound has its real
-            // cosine (a dot product) checked before it is scored in full.
             let mut is_candidate = vec![false; self.metas.len()];
             for &(slot, _) in &candidates {
                 is_candidate[slot] = true;
@@ -516,62 +555,49 @@ impl Engine {
                 .as_ref()
                 .filter(|g| !g.restricts())
                 .map_or(0.0, |g| g.weight);
-            let alpha = query.alpha;
-            let lambda = self.config.lexical_weight;
             // Rounding: bounds are summed in another order than exact scores, and the
-            // structural postings keep f32 weights.
-            let slack = 1e-9 + (1.0 - alpha) * structural::SLACK;
-            let semantic = alpha * (1.0 - lambda);
-            let base = semantic + geo_max + slack;
-            let mut terms = self.sparse_terms(query, &lq);
-            let walked = sparse::accumulate(&mut terms, self.metas.len(), self.config.max_postings);
-            postings_visited = walked.visited;
-            survivors = walked.slots.len();
-            if walked.complete {
-                // Every place's sparse score is exact: only the cosine is bounded, by the
-                // weakest HNSW candidate's.
-                let mut reached = vec![false; self.metas.len()];
-                for &(slot, sparse) in &walked.slots {
+            // structural weights and term maxima are kept as f32 (maxima rounded up).
+            let slack = 1e-9 + (1.0 - query.alpha) * structural::SLACK;
+            let semantic = query.alpha * (1.0 - self.config.lexical_weight);
+            let (sparse, entries) = self.group_bounds(query, &lq);
+            bound_entries = entries;
+            groups = sparse.len();
+            // Best bound (with cosine ≤ 1) first, so the first group that cannot reach the
+            // k-th score ends the scan.
+            let mut order: Vec<(f64, u32)> = sparse
+                .iter()
+                .enumerate()
+                .map(|(g, &s)| (semantic + s + geo_max + slack, g as u32))
+                .collect();
+            order.sort_unstable_by(|a, b| b.0.total_cmp(&a.0));
+            for &(bound, g) in &order {
+                if !top.admits(bound) {
+                    break;
+                }
+                let g = g as usize;
+                let rest = sparse[g] + geo_max + slack;
+                if !top.admits(semantic * self.groups.cosine_bound(g, &query.embedding) + rest) {
+                    continue;
+                }
+                groups_opened += 1;
+                for &slot in self.groups.members(g) {
                     let slot = slot as usize;
-                    reached[slot] = true;
-                    if is_candidate[slot] || !self.live[slot] || !top.admits(base + sparse) {
+                    if is_candidate[slot] || !self.live[slot] {
                         continue;
                     }
                     let cos = self.dense.cosine(&query.embedding, slot);
-                    if top.admits(semantic * cos + geo_max + slack + sparse) {
+                    if top.admits(semantic * cos + rest) {
                         consider(slot, &mut top)?;
                     }
-                }
-                // Places sharing nothing with the query can only enter an unfilled top k.
-                if top.admits(base) {
-                    for slot in 0..self.metas.len() {
-                        if !reached[slot] && !is_candidate[slot] {
-                            consider(slot, &mut top)?;
-                        }
-                    }
-                }
-            } else {
-                // The budget ran out before the common terms: the places with the most rare
-                // evidence join the HNSW candidates.
-                let mut rare: Vec<(u32, f64)> = walked
-                    .slots
-                    .into_iter()
-                    .filter(|&(slot, _)| !is_candidate[slot as usize])
-                    .collect();
-                let take = limit.min(rare.len());
-                if take > 0 && take < rare.len() {
-                    rare.select_nth_unstable_by(take - 1, |a, b| b.1.total_cmp(&a.1));
-                }
-                for &(slot, _) in &rare[..take] {
-                    consider(slot as usize, &mut top)?;
                 }
             }
         }
         let stats = SearchStats {
             mode: if exhaustive { "exact" } else { "fast" },
             scored,
-            survivors,
-            postings_visited,
+            groups,
+            groups_opened,
+            bound_entries,
         };
         let hits = top
             .into_sorted()
@@ -586,16 +612,14 @@ impl Engine {
         Ok((hits, stats))
     }
 
-    /// The query's terms over the joint sparse vocabulary (node-phrase terms, view terms per
-    /// position, shortest-path keys), each weighted by its coefficient in the fused score.
-    fn sparse_terms<'a>(
-        &'a self,
-        query: &'a EngineQuery,
-        lq: &'a LexicalQueries,
-    ) -> Vec<SparseTerm<'a>> {
+    /// Per group of similar places, the most its members' sparse part (node-phrase, view and
+    /// shortest-path terms, each scaled by its coefficient in the fused score) can be; and how
+    /// many term maxima were summed.
+    fn group_bounds(&self, query: &EngineQuery, lq: &LexicalQueries) -> (Vec<f64>, usize) {
         let alpha = query.alpha;
         let lambda = self.config.lexical_weight;
-        let mut terms = Vec::new();
+        let mut bounds = vec![0.0; self.groups.len()];
+        let mut entries = 0;
         if lambda > 0.0 {
             let mu = if lq.views.is_some() {
                 self.config.view_weight
@@ -603,35 +627,30 @@ impl Engine {
                 0.0
             };
             let place = alpha * lambda * (1.0 - mu);
-            terms.extend(
-                self.lexical
-                    .query_postings(&lq.place)
-                    .map(|(qw, postings)| SparseTerm {
-                        weight: place * qw,
-                        postings: Postings::Wide(postings),
-                    }),
-            );
+            for &(id, qw) in lq.place.entries() {
+                entries += self.maxima.place.add(id as usize, place * qw, &mut bounds);
+            }
             if let Some(vq) = &lq.views {
                 let per_view = alpha * lambda * mu / vq.len() as f64;
-                for (index, q) in self.views.positions(vq) {
-                    terms.extend(index.query_postings(q).map(|(qw, postings)| SparseTerm {
-                        weight: per_view * qw,
-                        postings: Postings::Wide(postings),
-                    }));
+                for (i, q) in self.views.queries(vq) {
+                    let Some(maxima) = self.maxima.views.get(i) else {
+                        continue;
+                    };
+                    for &(id, qw) in q.entries() {
+                        entries += maxima.add(id as usize, per_view * qw, &mut bounds);
+                    }
                 }
             }
         }
         if alpha < 1.0 {
-            terms.extend(
-                self.structural
-                    .query_postings(&query.sp)
-                    .map(|(qw, postings)| SparseTerm {
-                        weight: (1.0 - alpha) * qw,
-                        postings: Postings::Narrow(postings),
-                    }),
-            );
+            for (qw, id) in self.structural.query_ids(&query.sp) {
+                entries += self
+                    .maxima
+                    .structural
+                    .add(id, (1.0 - alpha) * qw, &mut bounds);
+            }
         }
-        terms
+        (bounds, entries)
     }
 
     fn hit(
@@ -662,6 +681,14 @@ impl Engine {
         (0..self.metas.len())
             .filter(|&s| self.admits(s, filter).is_some())
             .count()
+    }
+}
+
+impl Maxima {
+    fn bytes(&self) -> usize {
+        self.place.bytes()
+            + self.views.iter().map(TermMaxima::bytes).sum::<usize>()
+            + self.structural.bytes()
     }
 }
 

@@ -10,7 +10,8 @@
 use std::collections::HashMap;
 
 use crate::graph::SceneGraph;
-use crate::graph::tfidf::{TfidfOptions, analyze, sparse_dot};
+use crate::graph::tfidf::{TfidfOptions, analyze};
+use crate::kernel::table::WeightTable;
 
 /// The text a place contributes to lexical matching: its node phrases (attributes + label),
 /// which carry signage text and, after normalisation, no transient object.
@@ -51,11 +52,18 @@ impl TermCounts {
 pub struct LexicalQuery {
     /// `(term id, weight)`, sorted by term id.
     entries: Vec<(u32, f64)>,
+    /// The same weights by term id, for scoring many documents (`None` when empty).
+    table: Option<WeightTable>,
 }
 
 impl LexicalQuery {
     pub fn is_empty(&self) -> bool {
         self.entries.is_empty()
+    }
+
+    /// `(term id, weight)` sorted by term id.
+    pub fn entries(&self) -> &[(u32, f64)] {
+        &self.entries
     }
 }
 
@@ -175,29 +183,31 @@ impl LexicalIndex {
             })
             .collect();
         ids.sort_unstable();
+        let entries = weigh(&ids, &self.idf, self.options.sublinear_tf);
+        let wide: Vec<(u64, f64)> = entries.iter().map(|&(id, w)| (u64::from(id), w)).collect();
         LexicalQuery {
-            entries: weigh(&ids, &self.idf, self.options.sublinear_tf),
+            table: (!entries.is_empty()).then(|| WeightTable::new(&wide)),
+            entries,
         }
     }
 
     /// Cosine of the query and the document in `slot` (0 for a removed slot).
     pub fn score(&self, query: &LexicalQuery, slot: usize) -> f64 {
-        let Some(doc) = self.weights.get(slot) else {
+        let (Some(doc), Some(table)) = (self.weights.get(slot), &query.table) else {
             return 0.0;
         };
-        sparse_dot(&query.entries, doc)
+        // Bit-identical to `sparse_dot(&query.entries, doc)` (see `kernel::table`).
+        let mut sum = 0.0;
+        for &(id, w) in doc {
+            sum += table.get(u64::from(id)) * w;
+        }
+        sum
     }
 
-    /// Per query term: its weight and its postings (fast mode's budgeted accumulation).
-    /// Call [`refresh`](Self::refresh) first.
-    pub fn query_postings<'a>(
-        &'a self,
-        query: &'a LexicalQuery,
-    ) -> impl Iterator<Item = (f64, &'a [(u32, f64)])> + 'a {
-        query
-            .entries
-            .iter()
-            .map(|&(id, qw)| (qw, self.postings[id as usize].as_slice()))
+    /// Per term id: `(slot, weight)` in slot order (fast mode's group maxima are built from
+    /// them). Call [`refresh`](Self::refresh) first.
+    pub fn postings(&self) -> &[Vec<(u32, f64)>] {
+        &self.postings
     }
 
     /// Exact scores of every slot, accumulated over the postings of the query's terms.
@@ -300,6 +310,9 @@ mod tests {
                 let expected = cosine(&qv, row);
                 assert!((ix.score(&lq, slot) - expected).abs() < 1e-12, "{q} {slot}");
                 assert!((all[slot] - expected).abs() < 1e-12);
+                // The probe table adds in merge order: the same bits as a sorted merge.
+                let merged = crate::graph::tfidf::sparse_dot(lq.entries(), &ix.weights[slot]);
+                assert_eq!(ix.score(&lq, slot).to_bits(), merged.to_bits());
             }
         }
     }

@@ -13,8 +13,8 @@ pub mod dense;
 pub mod engine;
 pub mod explain;
 pub mod geo;
+pub mod groups;
 pub mod lexical;
-pub mod sparse;
 pub mod structural;
 pub mod views;
 

@@ -54,16 +54,20 @@ impl StructuralIndex {
         }
     }
 
-    /// Per query key present in the index: the query weight and the key's postings (fast
-    /// mode's budgeted accumulation).
-    pub fn query_postings<'a>(
+    /// Per query key present in the index: the query weight and the key's id.
+    pub fn query_ids<'a>(
         &'a self,
         query: &'a SpFeatureMap,
-    ) -> impl Iterator<Item = (f64, &'a [(u32, f32)])> + 'a {
-        query.entries().iter().filter_map(|&(key, qw)| {
-            let id = *self.terms.get(&key)? as usize;
-            Some((qw, self.postings[id].as_slice()))
-        })
+    ) -> impl Iterator<Item = (f64, usize)> + 'a {
+        query
+            .entries()
+            .iter()
+            .filter_map(|&(key, qw)| Some((qw, *self.terms.get(&key)? as usize)))
+    }
+
+    /// Per key id: `(slot, weight)` in slot order.
+    pub fn postings(&self) -> &[Vec<(u32, f32)>] {
+        &self.postings
     }
 
     /// A copy holding only the slots of `keep`, renumbered in that order.

@@ -189,12 +189,17 @@ impl ViewIndex {
         }
     }
 
-    /// Per query view: the position's index and the view's vector (for max-score pruning).
-    pub fn positions<'a>(
+    /// The per-position indexes.
+    pub fn indexes(&self) -> &[LexicalIndex] {
+        &self.positions
+    }
+
+    /// Per query view: its position and its vector.
+    pub fn queries<'a>(
         &'a self,
         query: &'a ViewQuery,
-    ) -> impl Iterator<Item = (&'a LexicalIndex, &'a LexicalQuery)> + 'a {
-        self.positions.iter().zip(&query.0)
+    ) -> impl Iterator<Item = (usize, &'a LexicalQuery)> + 'a {
+        query.0.iter().enumerate().take(self.positions.len())
     }
 
     /// A copy holding only the slots of `keep`, renumbered in that order.

@@ -1,0 +1,309 @@
+//! Places grouped by embedding direction, so that fast mode can bound, and skip, whole groups.
+//!
+//! A group keeps the direction of its members' mean, the widest angle θ of a member from it,
+//! and (in [`TermMaxima`]) for every sparse term — node phrase, view term per position,
+//! shortest-path key — the largest weight any member has. For a query q every member's fused
+//! score is then at most
+//!
+//! ```text
+//! semantic · cos(max(0, ∠(q, c) − θ)) + Σ_t w_qt · max_t + geo + slack
+//! ```
+//!
+//! (angles obey the triangle inequality on the sphere, and all sparse weights are ≥ 0). Near
+//! duplicates — the same place seen on many traversals — share a group, so the bound of a
+//! group of *other* places falls below the k-th best score and its members are never touched.
+//! Fast mode stays exact: a group is skipped only when none of its members could rank.
+//!
+//! Groups form around leaders, in slot order: a place joins the group of its nearest leader
+//! when their cosine is at least [`MIN_COSINE`] and the group is not full, and otherwise
+//! leads a group of its own. The nearest leader comes from a small HNSW index over the
+//! leaders alone: among near duplicates HNSW's recall drops (a leader's 256 nearest places at
+//! 100k synthetic places held only a third of its 200 copies), while leaders are far apart.
+//! Online inserts are assigned the same way; compaction forms the groups afresh.
+
+use hnsw_rs::prelude::Hnsw;
+
+use super::dense::{DenseIndex, HnswConfig, UnitDot, dot, new_hnsw};
+
+/// Most members a group takes; further near duplicates lead a group of their own.
+const MAX_SIZE: usize = 256;
+/// Smallest cosine to the leader for a place to join a group: looser groups have looser term
+/// maxima, and then bound nothing.
+const MIN_COSINE: f32 = 0.9;
+/// Breadth of the search for the nearest leader.
+const LEADER_EF: usize = 64;
+/// Added to every spread (radians): the f32 dot products the angles come from are rounded.
+const ANGLE_SLACK: f64 = 1e-4;
+const NONE: u32 = u32::MAX;
+
+pub struct Groups {
+    dim: usize,
+    /// Group of every slot (`NONE` until assigned).
+    of: Vec<u32>,
+    members: Vec<Vec<u32>>,
+    /// The leader's (unit) embedding per group, `dim` floats each: the group's direction.
+    centroids: Vec<f32>,
+    /// Widest angle of a member from its leader, plus [`ANGLE_SLACK`].
+    spread: Vec<f64>,
+    leaders: Hnsw<'static, f32, UnitDot>,
+}
+
+impl std::fmt::Debug for Groups {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Groups")
+            .field("slots", &self.of.len())
+            .field("groups", &self.members.len())
+            .finish_non_exhaustive()
+    }
+}
+
+impl Groups {
+    pub fn new(dim: usize, config: &HnswConfig) -> Self {
+        Self {
+            dim,
+            of: Vec::new(),
+            members: Vec::new(),
+            centroids: Vec::new(),
+            spread: Vec::new(),
+            leaders: new_hnsw(config, 1024),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.members.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.members.is_empty()
+    }
+
+    pub fn group_of(&self, slot: usize) -> Option<usize> {
+        self.of
+            .get(slot)
+            .filter(|&&g| g != NONE)
+            .map(|&g| g as usize)
+    }
+
+    pub fn members(&self, group: usize) -> &[u32] {
+        &self.members[group]
+    }
+
+    /// Assigns every slot of `dense` not yet in a group, in slot order.
+    pub fn form(&mut self, dense: &DenseIndex) {
+        for slot in 0..dense.len() {
+            if self.group_of(slot).is_none() {
+                self.assign(slot, dense.embedding(slot));
+            }
+        }
+    }
+
+    /// Puts `slot` (with its unit embedding) into the group of its nearest leader, or into a
+    /// group of its own.
+    pub fn assign(&mut self, slot: usize, embedding: &[f32]) {
+        if self.of.len() <= slot {
+            self.of.resize(slot + 1, NONE);
+        }
+        let nearest = self
+            .leaders
+            .search(embedding, 1, LEADER_EF)
+            .first()
+            .map(|n| n.d_id)
+            .filter(|&g| g < self.members.len());
+        if let Some(g) = nearest {
+            let cos = dot(embedding, self.centroid(g));
+            if cos >= MIN_COSINE && self.members[g].len() < MAX_SIZE {
+                self.of[slot] = g as u32;
+                self.members[g].push(slot as u32);
+                self.spread[g] = self.spread[g].max(angle(cos) + ANGLE_SLACK);
+                return;
+            }
+        }
+        let g = self.members.len();
+        self.of[slot] = g as u32;
+        self.members.push(vec![slot as u32]);
+        self.centroids.extend_from_slice(embedding);
+        self.spread.push(ANGLE_SLACK);
+        self.leaders.insert_slice((embedding, g));
+    }
+
+    fn centroid(&self, group: usize) -> &[f32] {
+        &self.centroids[group * self.dim..(group + 1) * self.dim]
+    }
+
+    /// The largest cosine any member of `group` can have with the unit vector `query`.
+    pub fn cosine_bound(&self, group: usize, query: &[f32]) -> f64 {
+        let gap = angle(dot(query, self.centroid(group))) - self.spread[group];
+        if gap <= 0.0 { 1.0 } else { gap.cos() }
+    }
+
+    /// Heap bytes: slot assignment, member lists, and the leaders' vectors (kept here and in
+    /// their HNSW index).
+    pub fn bytes(&self) -> usize {
+        self.of.len() * 8 + self.members.len() * (24 + 8 + 16 * 24) + self.centroids.len() * 8
+    }
+}
+
+fn angle(cos: f32) -> f64 {
+    f64::from(cos.clamp(-1.0, 1.0)).acos()
+}
+
+/// Per term (in an index's own term numbering), the largest weight each group's members have:
+/// `(group, max)` pairs, maxima rounded up to `f32`.
+#[derive(Debug, Clone, Default)]
+pub struct TermMaxima(Vec<Vec<(u32, f32)>>);
+
+impl TermMaxima {
+    /// From an index's postings (`(slot, weight)` per term, weights ≥ 0).
+    pub fn build<W: Copy + Into<f64>>(postings: &[Vec<(u32, W)>], groups: &Groups) -> Self {
+        let mut at = vec![0u32; groups.len()];
+        let mut stamp = vec![NONE; groups.len()];
+        let lists = postings
+            .iter()
+            .enumerate()
+            .map(|(term, list)| {
+                let mut out: Vec<(u32, f32)> = Vec::new();
+                for &(slot, w) in list {
+                    let Some(g) = groups.group_of(slot as usize) else {
+                        continue;
+                    };
+                    let w = round_up(w.into());
+                    if stamp[g] == term as u32 {
+                        let entry = &mut out[at[g] as usize].1;
+                        *entry = entry.max(w);
+                    } else {
+                        stamp[g] = term as u32;
+                        at[g] = out.len() as u32;
+                        out.push((g as u32, w));
+                    }
+                }
+                out.shrink_to_fit();
+                out
+            })
+            .collect();
+        Self(lists)
+    }
+
+    /// Adds `weight` times the term's maxima to `bounds` (one entry per group); returns how
+    /// many groups the term reaches.
+    pub fn add(&self, term: usize, weight: f64, bounds: &mut [f64]) -> usize {
+        let Some(list) = self.0.get(term) else {
+            return 0;
+        };
+        for &(g, m) in list {
+            bounds[g as usize] += weight * f64::from(m);
+        }
+        list.len()
+    }
+
+    pub fn bytes(&self) -> usize {
+        self.0.iter().map(|l| l.capacity() * 8 + 24).sum()
+    }
+}
+
+fn round_up(x: f64) -> f32 {
+    let y = x as f32;
+    if f64::from(y) < x { y.next_up() } else { y }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn unit(v: &[f32]) -> Vec<f32> {
+        let n = dot(v, v).sqrt();
+        v.iter().map(|x| x / n).collect()
+    }
+
+    fn index(vectors: &[Vec<f32>]) -> DenseIndex {
+        let mut d = DenseIndex::new(vectors[0].len(), HnswConfig::default(), vectors.len());
+        for v in vectors {
+            d.push(v);
+        }
+        d
+    }
+
+    #[test]
+    fn near_duplicates_share_a_group_and_the_cosine_bound_holds() {
+        let vectors: Vec<Vec<f32>> = [
+            [1.0, 0.0, 0.0, 0.0],
+            [0.99, 0.1, 0.0, 0.0],
+            [0.0, 1.0, 0.0, 0.0],
+            [0.98, 0.0, 0.15, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+        .iter()
+        .map(|v| unit(v))
+        .collect();
+        let dense = index(&vectors);
+        let mut groups = Groups::new(4, &HnswConfig::default());
+        groups.form(&dense);
+        assert_eq!(groups.group_of(0), groups.group_of(1));
+        assert_eq!(groups.group_of(0), groups.group_of(3));
+        assert_ne!(groups.group_of(0), groups.group_of(2));
+        assert_ne!(groups.group_of(2), groups.group_of(4));
+        assert_eq!(groups.len(), 3);
+
+        for q in [
+            [1.0, 0.2, 0.0, 0.1],
+            [0.0, 0.3, 0.9, 0.0],
+            [0.5, 0.5, 0.5, 0.5],
+        ] {
+            let q = unit(&q);
+            for (slot, v) in vectors.iter().enumerate() {
+                let g = groups.group_of(slot).expect("assigned");
+                let cos = f64::from(dot(&q, v));
+                assert!(groups.cosine_bound(g, &q) >= cos - 1e-7, "{slot}");
+            }
+        }
+        // A query far from the first group is bounded well below 1 there.
+        let q = unit(&[0.0, 0.0, 0.0, 1.0]);
+        let g0 = groups.group_of(0).expect("assigned");
+        assert!(groups.cosine_bound(g0, &q) < 0.3);
+    }
+
+    #[test]
+    fn online_inserts_join_a_close_group_or_open_their_own() {
+        let mut vectors: Vec<Vec<f32>> = vec![unit(&[1.0, 0.0, 0.0]), unit(&[0.0, 1.0, 0.0])];
+        let mut dense = index(&vectors);
+        let mut groups = Groups::new(3, &HnswConfig::default());
+        groups.form(&dense);
+        assert_eq!(groups.len(), 2);
+        vectors.push(unit(&[0.97, 0.05, 0.0]));
+        let slot = dense.push(&vectors[2]);
+        groups.assign(slot, &vectors[2]);
+        assert_eq!(groups.group_of(2), groups.group_of(0));
+        vectors.push(unit(&[0.0, 0.0, 1.0]));
+        let slot = dense.push(&vectors[3]);
+        groups.assign(slot, &vectors[3]);
+        assert_eq!(groups.len(), 3);
+        let q = unit(&[0.9, 0.3, 0.0]);
+        for (slot, v) in vectors.iter().enumerate() {
+            let g = groups.group_of(slot).expect("assigned");
+            assert!(groups.cosine_bound(g, &q) >= f64::from(dot(&q, v)) - 1e-7);
+        }
+    }
+
+    #[test]
+    fn term_maxima_bound_every_member() {
+        let vectors: Vec<Vec<f32>> =
+            vec![unit(&[1.0, 0.0]), unit(&[0.99, 0.05]), unit(&[0.0, 1.0])];
+        let dense = index(&vectors);
+        let mut groups = Groups::new(2, &HnswConfig::default());
+        groups.form(&dense);
+        let postings: Vec<Vec<(u32, f64)>> = vec![
+            vec![(0, 0.25), (1, 0.5), (2, 0.125)],
+            vec![(2, 0.75)],
+            vec![(0, 0.1)],
+        ];
+        let maxima = TermMaxima::build(&postings, &groups);
+        let mut bounds = vec![0.0; groups.len()];
+        assert_eq!(maxima.add(0, 2.0, &mut bounds), 2);
+        assert_eq!(maxima.add(1, 1.0, &mut bounds), 1);
+        assert_eq!(maxima.add(2, 1.0, &mut bounds), 1);
+        assert_eq!(maxima.add(9, 1.0, &mut bounds), 0, "unknown term");
+        let (a, c) = (groups.group_of(0).unwrap(), groups.group_of(2).unwrap());
+        assert!((bounds[a] - (2.0 * 0.5 + 0.1)).abs() < 1e-6);
+        assert!((bounds[c] - (2.0 * 0.125 + 0.75)).abs() < 1e-6);
+        assert!(round_up(0.1) as f64 >= 0.1);
+    }
+}
