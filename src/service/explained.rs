@@ -58,42 +58,57 @@ impl PlaceGraph {
     }
 }
 
-/// Parsed place graphs by place id, checked against the stored content hash on every use.
+/// Parsed place graphs by place id.
+///
+/// Every change of a place (upsert, import, delete) goes through the service, which calls
+/// [`PlaceGraphCache::invalidate`] once the change is committed, together with the update of
+/// the in-memory index; so a cached graph is the stored one and a warm query needs no SQLite
+/// read at all (checking each candidate's content hash cost a read per query, two round trips
+/// to a connection's worker thread and the place rows' overflow pages).
 pub struct PlaceGraphCache {
-    entries: Mutex<LruCache<i64, Arc<PlaceGraph>>>,
+    entries: Mutex<Entries>,
+}
+
+struct Entries {
+    graphs: LruCache<i64, Arc<PlaceGraph>>,
+    /// Counts invalidations: graphs read from SQLite are cached only when none happened
+    /// while they were read (they might be older than the committed change).
+    generation: u64,
 }
 
 impl Default for PlaceGraphCache {
     fn default() -> Self {
         Self {
-            entries: Mutex::new(LruCache::new(
-                NonZeroUsize::new(PLACE_GRAPHS_CACHED).unwrap_or(NonZeroUsize::MIN),
-            )),
+            entries: Mutex::new(Entries {
+                graphs: LruCache::new(
+                    NonZeroUsize::new(PLACE_GRAPHS_CACHED).unwrap_or(NonZeroUsize::MIN),
+                ),
+                generation: 0,
+            }),
         }
     }
 }
 
 impl PlaceGraphCache {
-    /// The current graph of each of `ids` (`None`: no such place any more). One cheap read
-    /// of the content hashes; graphs are read and parsed only when not cached or outdated.
+    /// The current graph of each of `ids` (`None`: no such place any more). Graphs are read
+    /// and parsed only when not cached.
     pub async fn get(
         &self,
         store: &Store,
         ids: &[i64],
     ) -> Result<Vec<Option<Arc<PlaceGraph>>>, ServiceError> {
-        let hashes = store.place_hashes(ids).await?;
         let mut out: Vec<Option<Arc<PlaceGraph>>> = vec![None; ids.len()];
         let mut missing: Vec<i64> = Vec::new();
-        {
+        let generation = {
             let mut entries = self.lock();
             for (slot, id) in out.iter_mut().zip(ids) {
-                let Some(hash) = hashes.get(id) else { continue };
-                match entries.get(id) {
-                    Some(entry) if &entry.content_hash == hash => *slot = Some(entry.clone()),
-                    _ => missing.push(*id),
+                match entries.graphs.get(id) {
+                    Some(entry) => *slot = Some(entry.clone()),
+                    None => missing.push(*id),
                 }
             }
-        }
+            entries.generation
+        };
         if missing.is_empty() {
             return Ok(out);
         }
@@ -106,20 +121,29 @@ impl PlaceGraphCache {
         }
         {
             let mut entries = self.lock();
-            for (id, graph) in &fresh {
-                entries.put(*id, graph.clone());
+            if entries.generation == generation {
+                for (id, graph) in &fresh {
+                    entries.graphs.put(*id, graph.clone());
+                }
             }
         }
         for (slot, id) in out.iter_mut().zip(ids) {
             if slot.is_none() {
-                // Absent: deleted between the two reads.
+                // Absent: no such place (deleted since the search).
                 *slot = fresh.get(id).cloned();
             }
         }
         Ok(out)
     }
 
-    fn lock(&self) -> std::sync::MutexGuard<'_, LruCache<i64, Arc<PlaceGraph>>> {
+    /// Forgets the graph of place `id`: call after a change of the place is committed.
+    pub fn invalidate(&self, id: i64) {
+        let mut entries = self.lock();
+        entries.graphs.pop(&id);
+        entries.generation = entries.generation.wrapping_add(1);
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Entries> {
         // An entry is inserted whole or not at all: a poisoned lock leaves a usable cache.
         self.entries.lock().unwrap_or_else(|p| p.into_inner())
     }

@@ -128,8 +128,10 @@ impl Service {
             .collect())
     }
 
-    /// Adds or replaces the stored place in the in-memory index.
+    /// Adds or replaces the stored place in the in-memory index (call once the place is
+    /// committed: this also drops its cached graph).
     pub fn index_place(&self, id: i64, prepared: &PreparedPlace) -> Result<(), ServiceError> {
+        self.place_graphs.invalidate(id);
         let loaded = self.loaded()?;
         let Some((_, embedding)) = &prepared.new.embedding else {
             return Err(ServiceError::Internal("place without embedding".into()));
@@ -196,6 +198,7 @@ impl Service {
         if !self.store.delete_place(id).await? {
             return Err(ServiceError::NotFound(format!("no place with id {id}")));
         }
+        self.place_graphs.invalidate(id);
         let mut engine = loaded
             .engine
             .write()

@@ -43,11 +43,15 @@ pub(super) async fn open_pools(
         .optimize_on_close(true, 400);
     // The writer connection stays open for the life of the store: reopening it would mean a
     // checkpoint and a WAL reset each time the pool reaped an idle connection.
+    // No ping before each acquire (sqlx's default): a connection to a local file does not
+    // go stale, and the ping is one more round trip to the connection's worker thread on
+    // every query and every match write.
     let writer = SqlitePoolOptions::new()
         .max_connections(1)
         .min_connections(1)
         .idle_timeout(None)
         .max_lifetime(None)
+        .test_before_acquire(false)
         .connect_with(writer_options)
         .await?;
     sqlx::migrate!().run(&writer).await?;
@@ -55,6 +59,7 @@ pub(super) async fn open_pools(
     let reader_options = base.read_only(true);
     let reader = SqlitePoolOptions::new()
         .max_connections(config.read_connections)
+        .test_before_acquire(false)
         .connect_with(reader_options)
         .await?;
     tracing::debug!(path = %path.display(), "store opened");
