@@ -73,19 +73,81 @@ impl Store {
         queries: &[(&NewQuery, &[NewMatch])],
         graphs: &[MatchGraph],
     ) -> Result<(), StoreError> {
+        match self.put_query_batch_bulk(queries, graphs).await {
+            // The multi-row statements cannot say which id was reused: the row by row
+            // transaction names it (the failed one stored nothing).
+            Err(StoreError::Sqlx(sqlx::Error::Database(db))) if db.is_unique_violation() => {
+                self.put_query_batch_rows(queries, graphs).await
+            }
+            other => other,
+        }
+    }
+
+    /// [`Self::put_query_batch`] in a few multi-row `INSERT`s: each statement is a round
+    /// trip to the writer connection's thread, and one per query and per match made the
+    /// match writer a visible part of a query's CPU.
+    async fn put_query_batch_bulk(
+        &self,
+        queries: &[(&NewQuery, &[NewMatch])],
+        graphs: &[MatchGraph],
+    ) -> Result<(), StoreError> {
         let now = now_ms();
         let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
-        for g in graphs {
-            sqlx::query(
-                "INSERT OR IGNORE INTO match_graphs (content_hash, graph_json, created_at) \
-                 VALUES (?, ?, ?)",
-            )
-            .bind(&g.content_hash)
-            .bind(&*g.graph_json)
-            .bind(now)
-            .execute(&mut *tx)
-            .await?;
+        insert_graphs(&mut tx, graphs, now).await?;
+        let query_rows: Vec<&NewQuery> = queries.iter().map(|(q, _)| *q).collect();
+        for chunk in row_chunks(&query_rows) {
+            let sql = values_sql(
+                "INSERT INTO queries (id, created_at, request_json, query_graph_json) VALUES ",
+                "(?, ?, ?, ?)",
+                chunk.len(),
+            );
+            let mut insert = sqlx::query(&sql);
+            for query in chunk {
+                insert = insert
+                    .bind(&query.id)
+                    .bind(now)
+                    .bind(json_text(&query.request_json))
+                    .bind(json_text(&query.query_graph));
+            }
+            insert.execute(&mut *tx).await?;
         }
+        let match_rows: Vec<(&str, &NewMatch)> = queries
+            .iter()
+            .flat_map(|(q, ms)| ms.iter().map(|m| (q.id.as_str(), m)))
+            .collect();
+        for chunk in row_chunks(&match_rows) {
+            let sql = values_sql(
+                "INSERT INTO matches (id, query_id, place_id, rank, explanation_json, \
+                 graph_hash, created_at) VALUES ",
+                "(?, ?, ?, ?, ?, ?, ?)",
+                chunk.len(),
+            );
+            let mut insert = sqlx::query(&sql);
+            for (query_id, m) in chunk {
+                insert = insert
+                    .bind(&m.id)
+                    .bind(*query_id)
+                    .bind(m.place_id)
+                    .bind(m.rank)
+                    .bind(json_text(&m.explanation))
+                    .bind(&m.graph_hash)
+                    .bind(now);
+            }
+            insert.execute(&mut *tx).await?;
+        }
+        tx.commit().await?;
+        Ok(())
+    }
+
+    /// [`Self::put_query_batch`] one row per statement, naming a reused id.
+    async fn put_query_batch_rows(
+        &self,
+        queries: &[(&NewQuery, &[NewMatch])],
+        graphs: &[MatchGraph],
+    ) -> Result<(), StoreError> {
+        let now = now_ms();
+        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
+        insert_graphs(&mut tx, graphs, now).await?;
         for (query, matches) in queries {
             sqlx::query(
                 "INSERT INTO queries (id, created_at, request_json, query_graph_json) \
@@ -194,5 +256,80 @@ impl Store {
         .await?;
         tx.commit().await?;
         Ok(u64::try_from(n).unwrap_or(0))
+    }
+}
+
+/// Rows per multi-row `INSERT`, largest first. A batch is cut greedily into these sizes, so
+/// that the statements have few shapes (each one prepared statement in the connection's
+/// cache) and stay far below SQLite's limit of bound parameters (32766; 7 per match row).
+const ROW_CHUNKS: [usize; 4] = [64, 16, 4, 1];
+
+fn row_chunks<T>(rows: &[T]) -> Vec<&[T]> {
+    let mut out = Vec::new();
+    let mut rest = rows;
+    while !rest.is_empty() {
+        let n = ROW_CHUNKS
+            .iter()
+            .copied()
+            .find(|&n| n <= rest.len())
+            .unwrap_or(1);
+        let (chunk, tail) = rest.split_at(n);
+        out.push(chunk);
+        rest = tail;
+    }
+    out
+}
+
+/// `head` followed by `rows` copies of `tuple`, comma-separated.
+fn values_sql(head: &str, tuple: &str, rows: usize) -> String {
+    let mut sql = String::with_capacity(head.len() + rows * (tuple.len() + 2));
+    sql.push_str(head);
+    for i in 0..rows {
+        if i > 0 {
+            sql.push_str(", ");
+        }
+        sql.push_str(tuple);
+    }
+    sql
+}
+
+/// The place graphs of matches, each kept once (`INSERT OR IGNORE`).
+async fn insert_graphs(
+    conn: &mut sqlx::SqliteConnection,
+    graphs: &[MatchGraph],
+    now: i64,
+) -> Result<(), StoreError> {
+    for g in graphs {
+        sqlx::query(
+            "INSERT OR IGNORE INTO match_graphs (content_hash, graph_json, created_at) \
+             VALUES (?, ?, ?)",
+        )
+        .bind(&g.content_hash)
+        .bind(&*g.graph_json)
+        .bind(now)
+        .execute(&mut *conn)
+        .await?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn batches_are_cut_into_few_statement_shapes() {
+        let rows: Vec<usize> = (0..103).collect();
+        let sizes: Vec<usize> = row_chunks(&rows).iter().map(|c| c.len()).collect();
+        assert_eq!(sizes, vec![64, 16, 16, 4, 1, 1, 1]);
+        let again: Vec<usize> = row_chunks(&rows).concat();
+        assert_eq!(again, rows);
+        assert!(row_chunks::<usize>(&[]).is_empty());
+    }
+
+    #[test]
+    fn values_lists_one_tuple_per_row() {
+        assert_eq!(values_sql("V ", "(?, ?)", 1), "V (?, ?)");
+        assert_eq!(values_sql("V ", "(?)", 3), "V (?), (?), (?)");
     }
 }
