@@ -241,6 +241,24 @@ impl Service {
         &self,
         frames: &[ResolvedFrame],
     ) -> Result<BuiltGraphs, ServiceError> {
+        self.build_graphs_with(frames, true).await
+    }
+
+    /// As [`Self::build_graphs`] for a query, which stores no frames: `frames` stays empty
+    /// (serialising every frame graph to JSON only to drop it was a visible part of a
+    /// query's CPU).
+    pub async fn build_query_graphs(
+        &self,
+        frames: &[ResolvedFrame],
+    ) -> Result<BuiltGraphs, ServiceError> {
+        self.build_graphs_with(frames, false).await
+    }
+
+    async fn build_graphs_with(
+        &self,
+        frames: &[ResolvedFrame],
+        keep_frames: bool,
+    ) -> Result<BuiltGraphs, ServiceError> {
         let mut inputs = Vec::with_capacity(frames.len());
         let mut stored = Vec::with_capacity(frames.len());
         let mut frame_graphs = Vec::with_capacity(frames.len());
@@ -276,17 +294,19 @@ impl Service {
                         (g, "client".to_owned(), f.input.clone())
                     }
                 };
-            stored.push(NewFrame {
-                kind: f.kind,
-                image_sha256: f.image_sha256.clone(),
-                description: match &f.input {
-                    FrameInput::Description { description, .. } => Some(description.clone()),
-                    FrameInput::Graph { .. } => None,
-                },
-                graph: serde_json::to_value(&graph).map_err(ServiceError::internal)?,
-                captioner: f.captioner.clone(),
-                parser,
-            });
+            if keep_frames {
+                stored.push(NewFrame {
+                    kind: f.kind,
+                    image_sha256: f.image_sha256.clone(),
+                    description: match &f.input {
+                        FrameInput::Description { description, .. } => Some(description.clone()),
+                        FrameInput::Graph { .. } => None,
+                    },
+                    graph: serde_json::to_value(&graph).map_err(ServiceError::internal)?,
+                    captioner: f.captioner.clone(),
+                    parser,
+                });
+            }
             frame_graphs.push(graph);
             inputs.push(merge_input);
         }

@@ -113,7 +113,7 @@ impl Service {
             }
         };
         let resolved = self.resolve_frames(&frames, &mut frame_timings).await?;
-        let built = self.build_graphs(&resolved).await?;
+        let built = self.build_query_graphs(&resolved).await?;
         let query_graph = built.place;
         let views = built.frame_graphs;
         let parse_ms = ms(parse_started) - ms_of(frame_timings.caption);
