@@ -123,7 +123,14 @@ fn bench(c: &mut Criterion) {
         .ok()
         .map(|s| s.split(',').filter_map(|x| x.trim().parse().ok()).collect())
         .unwrap_or_else(|| vec![10_000, 100_000]);
-    let config = Config::default().search;
+    // The single pass runs exact mode too (a third of a second per query at 100k):
+    // T2G_BENCH_QUERIES=50 checks agreement on the first 50 queries only, e.g. for profiling.
+    let agreement_queries = std::env::var("T2G_BENCH_QUERIES")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(data.queries.len());
+    // The shipped configuration, with T2G_SEARCH__* overrides (e.g. T2G_SEARCH__CANDIDATES=20).
+    let config = Config::load(None).expect("configuration").search;
     for &n in &sizes {
         let started = std::time::Instant::now();
         let engine =
@@ -137,7 +144,7 @@ fn bench(c: &mut Criterion) {
         let mut groups = 0;
         let mut fast_ms = Vec::new();
         let mut exact_ms = Vec::new();
-        for q in &data.queries {
+        for q in data.queries.iter().take(agreement_queries) {
             let t = std::time::Instant::now();
             let (exact, _) = engine.search(q, 10, SearchMode::Exact, &f).expect("exact");
             exact_ms.push(t.elapsed().as_secs_f64() * 1e3);
@@ -163,8 +170,8 @@ fn bench(c: &mut Criterion) {
              {:.0} (groups opened {:.0} of {groups}, term maxima summed {:.0}); single-pass medians \
              fast {:.3} ms, exact {:.3} ms",
             stats.bytes_per_place,
-            data.queries.len(),
-            100.0 * identical as f64 / data.queries.len() as f64,
+            agreement_queries.min(data.queries.len()),
+            100.0 * identical as f64 / agreement_queries.clamp(1, data.queries.len()) as f64,
             median(scored),
             median(opened),
             median(entries),

@@ -62,7 +62,7 @@ impl Default for SearchConfig {
             lexical_weight: 0.7,
             view_weight: 0.7,
             max_views: 8,
-            candidates: 100,
+            candidates: 20,
             exact_below: 4096,
             max_k: 100,
             hnsw: HnswConfig::default(),

@@ -96,44 +96,36 @@ impl Store {
         insert_graphs(&mut tx, graphs, now).await?;
         let query_rows: Vec<&NewQuery> = queries.iter().map(|(q, _)| *q).collect();
         for chunk in row_chunks(&query_rows) {
-            let sql = values_sql(
-                "INSERT INTO queries (id, created_at, request_json, query_graph_json) VALUES ",
-                "(?, ?, ?, ?)",
-                chunk.len(),
+            let mut insert = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
+                "INSERT INTO queries (id, created_at, request_json, query_graph_json) ",
             );
-            let mut insert = sqlx::query(&sql);
-            for query in chunk {
-                insert = insert
-                    .bind(&query.id)
-                    .bind(now)
-                    .bind(json_text(&query.request_json))
-                    .bind(json_text(&query.query_graph));
-            }
-            insert.execute(&mut *tx).await?;
+            insert.push_values(chunk, |mut row, query| {
+                row.push_bind(&query.id)
+                    .push_bind(now)
+                    .push_bind(json_text(&query.request_json))
+                    .push_bind(json_text(&query.query_graph));
+            });
+            insert.build().execute(&mut *tx).await?;
         }
         let match_rows: Vec<(&str, &NewMatch)> = queries
             .iter()
             .flat_map(|(q, ms)| ms.iter().map(|m| (q.id.as_str(), m)))
             .collect();
         for chunk in row_chunks(&match_rows) {
-            let sql = values_sql(
+            let mut insert = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
                 "INSERT INTO matches (id, query_id, place_id, rank, explanation_json, \
-                 graph_hash, created_at) VALUES ",
-                "(?, ?, ?, ?, ?, ?, ?)",
-                chunk.len(),
+                 graph_hash, created_at) ",
             );
-            let mut insert = sqlx::query(&sql);
-            for (query_id, m) in chunk {
-                insert = insert
-                    .bind(&m.id)
-                    .bind(*query_id)
-                    .bind(m.place_id)
-                    .bind(m.rank)
-                    .bind(json_text(&m.explanation))
-                    .bind(&m.graph_hash)
-                    .bind(now);
-            }
-            insert.execute(&mut *tx).await?;
+            insert.push_values(chunk, |mut row, (query_id, m)| {
+                row.push_bind(&m.id)
+                    .push_bind(*query_id)
+                    .push_bind(m.place_id)
+                    .push_bind(m.rank)
+                    .push_bind(json_text(&m.explanation))
+                    .push_bind(&m.graph_hash)
+                    .push_bind(now);
+            });
+            insert.build().execute(&mut *tx).await?;
         }
         tx.commit().await?;
         Ok(())
@@ -280,19 +272,6 @@ fn row_chunks<T>(rows: &[T]) -> Vec<&[T]> {
     out
 }
 
-/// `head` followed by `rows` copies of `tuple`, comma-separated.
-fn values_sql(head: &str, tuple: &str, rows: usize) -> String {
-    let mut sql = String::with_capacity(head.len() + rows * (tuple.len() + 2));
-    sql.push_str(head);
-    for i in 0..rows {
-        if i > 0 {
-            sql.push_str(", ");
-        }
-        sql.push_str(tuple);
-    }
-    sql
-}
-
 /// The place graphs of matches, each kept once (`INSERT OR IGNORE`).
 async fn insert_graphs(
     conn: &mut sqlx::SqliteConnection,
@@ -325,11 +304,5 @@ mod tests {
         let again: Vec<usize> = row_chunks(&rows).concat();
         assert_eq!(again, rows);
         assert!(row_chunks::<usize>(&[]).is_empty());
-    }
-
-    #[test]
-    fn values_lists_one_tuple_per_row() {
-        assert_eq!(values_sql("V ", "(?, ?)", 1), "V (?, ?)");
-        assert_eq!(values_sql("V ", "(?)", 3), "V (?), (?), (?)");
     }
 }
