@@ -195,15 +195,84 @@ fn fast_search_agrees_with_exact_on_the_top_10() {
             assert_eq!(s.final_score, h.breakdown.final_score);
         }
     }
-    assert!(
-        identical >= 99,
-        "only {identical}/{queries} identical top-10"
+    assert_eq!(
+        identical, queries,
+        "fast mode must return the exact top 10 ({identical}/{queries})"
     );
     scored.sort_unstable();
     let median = scored[scored.len() / 2];
     assert!(
         median < 3000 / 2,
         "fast mode scored a median of {median} of 3000 places"
+    );
+}
+
+/// `copies` near-copies of each place of `w` (small embedding noise, same graph), ids from
+/// `first_id`.
+fn copies(w: &World, copies: usize, first_id: i64, seed: u64) -> Vec<IndexedPlace> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut out = Vec::new();
+    for c in 0..copies {
+        for (i, g) in w.graphs.iter().enumerate() {
+            let mut e = w.embeddings[i].clone();
+            for x in &mut e {
+                *x += rng.random_range(-0.02f32..0.02);
+            }
+            let n = e.iter().map(|x| x * x).sum::<f32>().sqrt();
+            e.iter_mut().for_each(|x| *x /= n);
+            let id = first_id + (c * w.graphs.len() + i) as i64;
+            out.push(IndexedPlace::new(
+                PlaceMeta {
+                    id,
+                    key: format!("c{id}"),
+                    traversal: "copies".into(),
+                    location: w.locations[i],
+                },
+                g,
+                e,
+                true,
+            ));
+        }
+    }
+    out
+}
+
+#[test]
+fn near_duplicates_share_groups_and_fast_stays_exact_through_online_inserts() {
+    let w = world(100, 11);
+    let mut engine = Engine::build(config(0.7), DIM, true, copies(&w, 10, 1, 1)).expect("build");
+    let groups = engine.stats().groups;
+    assert!(
+        (100..=200).contains(&groups),
+        "1000 places, 10 near-copies of 100: {groups} groups"
+    );
+    for p in copies(&w, 3, 10_000, 2) {
+        engine.upsert(p).expect("upsert");
+    }
+    assert!(engine.needs_refresh());
+    engine.refresh();
+    assert!(engine.stats().groups <= groups + 100, "inserts join groups");
+    let f = SearchFilter::default();
+    let mut opened = Vec::new();
+    for target in (0..100).step_by(7) {
+        let query = EngineQuery::new(&w.graphs[target], w.embeddings[target].clone(), 0.9, true);
+        let (exact, _) = engine
+            .search(&query, 10, SearchMode::Exact, &f)
+            .expect("exact");
+        let (fast, stats) = engine
+            .search(&query, 10, SearchMode::Fast, &f)
+            .expect("fast");
+        let ids = |h: &[t2g::search::Hit]| h.iter().map(|h| h.meta.id).collect::<Vec<_>>();
+        assert_eq!(ids(&fast), ids(&exact), "target {target}");
+        assert_eq!(stats.groups, engine.stats().groups);
+        opened.push(stats.groups_opened);
+    }
+    opened.sort_unstable();
+    let median = opened[opened.len() / 2];
+    assert!(
+        median * 4 < engine.stats().groups,
+        "fast mode opened a median of {median} of {} groups",
+        engine.stats().groups
     );
 }
 

@@ -50,6 +50,7 @@ pub fn refresh_gauges(service: &Arc<Service>) {
             metrics::gauge!("t2g_index_places").set(stats.places as f64);
             metrics::gauge!("t2g_index_tombstones").set(stats.tombstones as f64);
             metrics::gauge!("t2g_index_bytes_per_place").set(stats.bytes_per_place as f64);
+            metrics::gauge!("t2g_index_groups").set(stats.groups as f64);
         }
         let cache = loaded.models.cache_stats();
         metrics::gauge!("t2g_phrase_cache_hits").set(cache.hits as f64);

@@ -150,6 +150,8 @@ pub struct EngineStats {
     pub places: usize,
     pub tombstones: usize,
     pub dim: usize,
+    /// Groups of similar places (fast mode's bounds).
+    pub groups: usize,
     /// Approximate resident bytes per live place.
     pub bytes_per_place: usize,
 }
@@ -287,6 +289,7 @@ impl Engine {
             places: self.len(),
             tombstones: self.tombstones,
             dim: self.dim(),
+            groups: self.groups.len(),
             bytes_per_place: self.dense.bytes_per_slot()
                 + (sp
                     + meta
