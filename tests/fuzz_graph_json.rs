@@ -760,12 +760,9 @@ fn check_pair(
     index.insert(1, &TermCounts::from_graph(query, &options));
     index.refresh();
     let q = index.query(&TermCounts::from_graph(query, &options));
-    let mut all = Vec::new();
-    index.score_all(&q, &mut all);
-    prop_assert_eq!(all.len(), 2);
-    for (slot, s) in all.iter().enumerate() {
+    let all: Vec<f64> = (0..2).map(|slot| index.score(&q, slot)).collect();
+    for s in &all {
         prop_assert!((-1e-12..=1.0 + 1e-9).contains(s), "lexical score {}", s);
-        prop_assert!((index.score(&q, slot) - s).abs() < 1e-12);
     }
     let lexical = all[0];
 

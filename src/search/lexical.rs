@@ -210,17 +210,6 @@ impl LexicalIndex {
         &self.postings
     }
 
-    /// Exact scores of every slot, accumulated over the postings of the query's terms.
-    pub fn score_all(&self, query: &LexicalQuery, out: &mut Vec<f64>) {
-        out.clear();
-        out.resize(self.docs.len(), 0.0);
-        for &(id, qw) in &query.entries {
-            for &(slot, w) in &self.postings[id as usize] {
-                out[slot as usize] += qw * w;
-            }
-        }
-    }
-
     /// A copy holding only the documents of `keep`, renumbered `0..keep.len()` in that order
     /// (the engine's compaction after deletes). The term dictionary is kept.
     pub fn compacted(&self, keep: &[usize]) -> Self {
@@ -304,8 +293,13 @@ mod tests {
         for q in ["red church", "tree house station", "unknown words only"] {
             let qv = model.transform(q);
             let lq = ix.query(&TermCounts::from_text(q, &TfidfOptions::default()));
-            let mut all = Vec::new();
-            ix.score_all(&lq, &mut all);
+            // The postings (which fast mode's group maxima come from) hold the same weights.
+            let mut all = vec![0.0; docs.len()];
+            for &(id, qw) in lq.entries() {
+                for &(slot, w) in &ix.postings()[id as usize] {
+                    all[slot as usize] += qw * w;
+                }
+            }
             for (slot, row) in rows.iter().enumerate() {
                 let expected = cosine(&qv, row);
                 assert!((ix.score(&lq, slot) - expected).abs() < 1e-12, "{q} {slot}");

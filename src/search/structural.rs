@@ -1,11 +1,10 @@
-//! Inverted index over shortest-path feature keys: every place's structural score for a query
-//! at once, as an upper bound for fast mode.
+//! Inverted index over shortest-path feature keys: fast mode builds its groups' term maxima
+//! from these postings (see [`super::groups`]).
 //!
-//! The normalised SP kernel is the dot product of two unit sparse vectors (REFERENCE.md §1),
-//! so accumulating the query's weights over the postings of its keys gives each place's kernel
-//! without touching places that share no feature. Weights are kept as `f32` to halve the
-//! memory; the accumulated value is then within [`SLACK`] of the exact `f64` kernel, and fast
-//! mode adds that much to its bounds so that it never prunes a place it should have scored.
+//! The normalised SP kernel is the dot product of two unit sparse vectors (REFERENCE.md §1).
+//! Weights are kept as `f32` to halve the memory; a kernel accumulated from them is within
+//! [`SLACK`] of the exact `f64` one, and fast mode adds that much to its bounds so that it
+//! never skips a place it should have scored.
 
 use std::collections::HashMap;
 
@@ -18,10 +17,9 @@ pub const SLACK: f64 = 1e-5;
 #[derive(Debug, Clone, Default)]
 pub struct StructuralIndex {
     terms: HashMap<u64, u32>,
-    /// Per key: `(slot, weight)` in slot order. Tombstoned slots stay until compaction; the
-    /// engine never reads their bounds.
+    /// Per key: `(slot, weight)` in slot order. Tombstoned slots stay until compaction (the
+    /// maxima they enter remain upper bounds).
     postings: Vec<Vec<(u32, f32)>>,
-    slots: usize,
 }
 
 impl StructuralIndex {
@@ -34,23 +32,6 @@ impl StructuralIndex {
                 self.postings.push(Vec::new());
             }
             self.postings[id as usize].push((slot as u32, w as f32));
-        }
-        self.slots = self.slots.max(slot + 1);
-    }
-
-    /// The kernel of `query` with every slot (`slots` long, 0 where nothing is shared), each
-    /// within [`SLACK`] of [`SpFeatureMap::dot`].
-    pub fn score_all(&self, query: &SpFeatureMap, slots: usize, out: &mut Vec<f32>) {
-        out.clear();
-        out.resize(slots.max(self.slots), 0.0);
-        for &(key, qw) in query.entries() {
-            let Some(&id) = self.terms.get(&key) else {
-                continue;
-            };
-            let qw = qw as f32;
-            for &(slot, w) in &self.postings[id as usize] {
-                out[slot as usize] += qw * w;
-            }
         }
     }
 
@@ -78,7 +59,6 @@ impl StructuralIndex {
                 out.insert(new_slot, m);
             }
         }
-        out.slots = keep.len();
         out
     }
 
@@ -127,8 +107,16 @@ mod tests {
             ix.insert(slot, m);
         }
         let q = SpFeatureMap::from_scene_graph(&graph(&["tree", "house", "road", "sign"]), true);
-        let mut all = Vec::new();
-        ix.score_all(&q, 3, &mut all);
+        let accumulate = |ix: &StructuralIndex, slots: usize| {
+            let mut all = vec![0.0f32; slots];
+            for (qw, id) in ix.query_ids(&q) {
+                for &(slot, w) in &ix.postings()[id] {
+                    all[slot as usize] += qw as f32 * w;
+                }
+            }
+            all
+        };
+        let all = accumulate(&ix, 3);
         for (slot, m) in maps.iter().enumerate() {
             let exact = q.dot(m);
             assert!((f64::from(all[slot]) - exact).abs() < SLACK, "{slot}");
@@ -136,7 +124,7 @@ mod tests {
         assert!(all[0] > 0.0, "shares the tree–house–road chain");
         assert_eq!(all[1], 0.0, "a sign–bench pair is not in the query");
         let compact = ix.compacted(&[2], &maps);
-        compact.score_all(&q, 1, &mut all);
+        let all = accumulate(&compact, 1);
         assert!((f64::from(all[0]) - q.dot(&maps[2])).abs() < SLACK);
     }
 }

@@ -158,7 +158,6 @@ impl ViewIndex {
         if query.is_empty() {
             return 0.0;
         }
-        // The same operations in the same order as `mean_all`, so fast mode's bounds are exact.
         let share = 1.0 / query.len() as f64;
         let mut mean = 0.0;
         for (i, q) in query.0.iter().enumerate() {
@@ -167,26 +166,6 @@ impl ViewIndex {
             }
         }
         mean
-    }
-
-    /// The mean view score of every slot (`slots` long), accumulated over the postings.
-    pub fn mean_all(&self, query: &ViewQuery, slots: usize, out: &mut Vec<f64>) {
-        out.clear();
-        out.resize(slots, 0.0);
-        if query.is_empty() {
-            return;
-        }
-        let share = 1.0 / query.len() as f64;
-        let mut one = Vec::new();
-        for (i, q) in query.0.iter().enumerate() {
-            let Some(p) = self.positions.get(i) else {
-                continue;
-            };
-            p.score_all(q, &mut one);
-            for (acc, s) in out.iter_mut().zip(&one) {
-                *acc += share * s;
-            }
-        }
     }
 
     /// The per-position indexes.
@@ -250,10 +229,8 @@ mod tests {
         let swapped = ix.scores(&q, 1);
         assert!((same[0] - 1.0).abs() < 1e-12 && (same[1] - 1.0).abs() < 1e-12);
         assert_eq!(swapped, vec![0.0, 0.0]);
-        let mut all = Vec::new();
-        ix.mean_all(&q, 2, &mut all);
-        assert!((all[0] - 1.0).abs() < 1e-12);
-        assert_eq!(all[1], 0.0);
+        assert!((ix.mean(&q, 0) - 1.0).abs() < 1e-12);
+        assert_eq!(ix.mean(&q, 1), 0.0);
     }
 
     #[test]
@@ -263,9 +240,7 @@ mod tests {
         let short = ix.scores(&q, 1);
         assert!((short[0] - 1.0).abs() < 1e-12);
         assert_eq!(&short[1..], &[0.0, 0.0]);
-        let mut all = Vec::new();
-        ix.mean_all(&q, 2, &mut all);
-        assert!((all[1] - 1.0 / 3.0).abs() < 1e-12);
+        assert!((ix.mean(&q, 1) - 1.0 / 3.0).abs() < 1e-12);
         assert!(!ix.query(&terms(&["tree"])).is_active());
     }
 
