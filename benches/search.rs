@@ -4,7 +4,9 @@
 //! times fast and exact top-20 on one core (after encoding).
 //!
 //! `cargo bench --bench search` (needs ../shared/data and models/; set T2G_BENCH_SIZES=10000
-//! to skip the 100k index, whose HNSW build takes a few minutes on 2 cores).
+//! to skip the 100k index, whose HNSW build takes a few minutes on 2 cores). The size `train`
+//! indexes the 5001 real train places instead, as the service's load check does:
+//! `T2G_BENCH_SIZES=train,10000,100000`.
 
 use std::hint::black_box;
 use std::path::Path;
@@ -29,9 +31,11 @@ struct Data {
     db_embeddings: Vec<Vec<f32>>,
     db_locations: Vec<Location>,
     queries: Vec<EngineQuery>,
+    /// The train places, indexed as they are (size `train`).
+    train: Option<Vec<IndexedPlace>>,
 }
 
-fn load() -> Option<Data> {
+fn load(with_train: bool) -> Option<Data> {
     let dir = Path::new(DATA);
     if !dir.exists() {
         eprintln!("search bench: {DATA} not found, skipped");
@@ -47,7 +51,33 @@ fn load() -> Option<Data> {
     let db_embeddings = t2g::train::embed_all(&model, &database.graphs, &features).ok()?;
     let q_embeddings = t2g::train::embed_all(&model, &queries.graphs, &features).ok()?;
     let alpha = config.search.alpha.constant;
+    let train = if with_train {
+        let side = Side::load(&dir.join("train-all.jsonl"), &builder).ok()?;
+        let embeddings = t2g::train::embed_all(&model, &side.graphs, &features).ok()?;
+        let locations = side.locations();
+        Some(
+            side.graphs
+                .iter()
+                .zip(embeddings)
+                .zip(&side.frame_graphs)
+                .zip(locations)
+                .enumerate()
+                .map(|(i, (((g, e), views), location))| {
+                    let meta = PlaceMeta {
+                        id: i as i64,
+                        key: format!("train-{i}"),
+                        traversal: "train".into(),
+                        location,
+                    };
+                    IndexedPlace::new(meta, g, e, true).with_views(views)
+                })
+                .collect(),
+        )
+    } else {
+        None
+    };
     Some(Data {
+        train,
         db_locations: database.locations(),
         queries: queries
             .graphs
@@ -116,13 +146,21 @@ fn bench(c: &mut Criterion) {
         eprintln!("search bench: not run as a test (use cargo bench --bench search)");
         return;
     }
-    let Some(data) = load() else {
-        return;
-    };
+    // 0 stands for the train places.
     let sizes: Vec<usize> = std::env::var("T2G_BENCH_SIZES")
         .ok()
-        .map(|s| s.split(',').filter_map(|x| x.trim().parse().ok()).collect())
+        .map(|s| {
+            s.split(',')
+                .filter_map(|x| match x.trim() {
+                    "train" => Some(0),
+                    x => x.parse().ok(),
+                })
+                .collect()
+        })
         .unwrap_or_else(|| vec![10_000, 100_000]);
+    let Some(mut data) = load(sizes.contains(&0)) else {
+        return;
+    };
     // The single pass runs exact mode too (a third of a second per query at 100k):
     // T2G_BENCH_QUERIES=50 checks agreement on the first 50 queries only, e.g. for profiling.
     let agreement_queries = std::env::var("T2G_BENCH_QUERIES")
@@ -133,8 +171,12 @@ fn bench(c: &mut Criterion) {
     let config = Config::load(None).expect("configuration").search;
     for &n in &sizes {
         let started = std::time::Instant::now();
-        let engine =
-            Engine::build(config.clone(), 1024, true, synthetic(&data, n, 1)).expect("engine");
+        let places = match n {
+            0 => data.train.take().expect("train places"),
+            n => synthetic(&data, n, 1),
+        };
+        let n = places.len();
+        let engine = Engine::build(config.clone(), 1024, true, places).expect("engine");
         let build_s = started.elapsed().as_secs_f64();
         let f = SearchFilter::default();
         let mut identical = 0;

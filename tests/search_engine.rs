@@ -521,3 +521,86 @@ fn views_enter_the_lexical_score_side_by_side() {
         .expect("search");
     assert!(hits.iter().all(|h| h.breakdown.views.is_none()));
 }
+
+/// Embeddings wider than the sketch's rank (so its bounds are truncated), inserted one by one
+/// into an empty engine past the sketch's first fit and its refit: fast mode stays exact all
+/// along, and the sketch lets it score a fraction of the index.
+#[test]
+fn fast_stays_exact_across_sketch_fits_on_embeddings_wider_than_the_sketch() {
+    const WIDE: usize = 96;
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let mut wide = |rng: &mut ChaCha8Rng| {
+        // Mostly a 10-d signal, with isotropic noise the sketch cannot hold.
+        let latent: Vec<f32> = (0..10).map(|_| rng.random_range(-1.0f32..1.0)).collect();
+        let v: Vec<f32> = (0..WIDE)
+            .map(|d| latent[d % 10] * (1.0 + (d / 10) as f32 * 0.1) + rng.random_range(-0.15..0.15))
+            .collect();
+        let n = v.iter().map(|x| x * x).sum::<f32>().sqrt();
+        v.into_iter().map(|x| x / n).collect::<Vec<f32>>()
+    };
+    let mut engine = Engine::new(config(0.7), WIDE, true);
+    let mut graphs = Vec::new();
+    let mut embeddings = Vec::new();
+    let f = SearchFilter::default();
+    for i in 0..600 {
+        let g = graph(&mut rng);
+        let e = wide(&mut rng);
+        let meta = PlaceMeta {
+            id: i as i64,
+            key: format!("w{i}"),
+            traversal: "wide".into(),
+            location: Location {
+                lat: 45.0,
+                lon: 7.0,
+            },
+        };
+        engine
+            .upsert(IndexedPlace::new(meta, &g, e.clone(), true))
+            .expect("upsert");
+        graphs.push(g);
+        embeddings.push(e);
+        if ![100, 255, 256, 400, 511, 512, 599].contains(&i) {
+            continue;
+        }
+        if engine.needs_refresh() {
+            engine.refresh();
+        }
+        let mut scored = Vec::new();
+        for target in (0..graphs.len()).step_by(graphs.len() / 12) {
+            for alpha in [0.5, 0.9, 1.0] {
+                let query =
+                    EngineQuery::new(&graphs[target], embeddings[target].clone(), alpha, true);
+                let (exact, _) = engine
+                    .search(&query, 10, SearchMode::Exact, &f)
+                    .expect("exact");
+                let (fast, stats) = engine
+                    .search(&query, 10, SearchMode::Fast, &f)
+                    .expect("fast");
+                let ids = |h: &[t2g::search::Hit]| h.iter().map(|h| h.meta.id).collect::<Vec<_>>();
+                assert_eq!(
+                    ids(&fast),
+                    ids(&exact),
+                    "{} places, target {target}, α {alpha}",
+                    i + 1
+                );
+                for (a, b) in fast.iter().zip(&exact) {
+                    assert_eq!(
+                        a.score.to_bits(),
+                        b.score.to_bits(),
+                        "fast scores are exact"
+                    );
+                }
+                scored.push(stats.scored);
+            }
+        }
+        scored.sort_unstable();
+        if i == 599 {
+            let median = scored[scored.len() / 2];
+            // 19 when written.
+            assert!(
+                median * 10 < 600,
+                "fast mode scored a median of {median} of 600 places"
+            );
+        }
+    }
+}

@@ -72,8 +72,8 @@ pub struct EvalArgs {
     )]
     alpha_strategy: Vec<StrategyName>,
     /// Score every database place exactly in the "default" (as served) rows, instead of the
-    /// configured search.mode (fast: HNSW candidates + bound-checked exact rescoring). The
-    /// other rows always score every place.
+    /// configured search.mode (fast: exact scores of only the places whose bound can rank).
+    /// The other rows always score every place.
     #[arg(long)]
     exhaustive: bool,
     /// GAT checkpoint directory.

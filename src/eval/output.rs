@@ -186,7 +186,7 @@ pub struct Output {
 /// The ranking engine's run over the split with the shipped configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ServedSummary {
-    /// "fast" (HNSW candidates + bound-checked rescoring) or "exact" (`--exhaustive`).
+    /// "fast" (bound-checked exact scoring) or "exact" (`--exhaustive`).
     pub mode: String,
     /// λ of `α·[(1−λ)·semantic + λ·lexical] + (1−α)·structural`.
     pub lexical_weight: f64,

@@ -5,8 +5,8 @@ use serde::{Deserialize, Serialize};
 use super::alpha::AlphaConfig;
 use super::dense::HnswConfig;
 
-/// Exact scores every place; fast takes candidates from HNSW, scores them exactly, then scores
-/// only the other places whose upper bound can still reach the top k.
+/// Exact scores every place; fast scores only the places whose upper bound can still reach
+/// the top k (best bound first), and returns the same top k.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum SearchMode {
@@ -42,8 +42,8 @@ pub struct SearchConfig {
     pub view_weight: f64,
     /// Frames per place compared side by side; later frames only enter the merged graph.
     pub max_views: usize,
-    /// Fast mode: nearest neighbours taken from HNSW and scored exactly before the bound
-    /// check admits the remaining places that could still rank.
+    /// Fast mode: nearest neighbours taken from HNSW and scored exactly before the groups
+    /// are bounded. 0 keeps no HNSW graph over the places.
     pub candidates: usize,
     /// Indexes, or filtered subsets (traversal, geographic radius), of at most this many
     /// places are scored exactly even in fast mode.
@@ -62,7 +62,7 @@ impl Default for SearchConfig {
             lexical_weight: 0.7,
             view_weight: 0.7,
             max_views: 8,
-            candidates: 20,
+            candidates: 0,
             exact_below: 4096,
             max_k: 100,
             hnsw: HnswConfig::default(),

@@ -92,19 +92,28 @@ fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
             acc[i] += x[i] * y[i];
         }
     }
-    let mut sum: f32 = acc.iter().sum();
+    // Pairwise: a running sum over the lanes would be a chain of 31 dependent additions,
+    // which dominates the short (sketch) vectors.
+    let mut width = LANES / 2;
+    while width > 0 {
+        for i in 0..width {
+            acc[i] += acc[i + width];
+        }
+        width /= 2;
+    }
+    let mut sum = acc[0];
     for (x, y) in ra.iter().zip(rb) {
         sum += x * y;
     }
     sum
 }
 
-/// Embeddings by slot plus the HNSW graph over them.
+/// Embeddings by slot, plus the HNSW graph over them when fast mode takes HNSW candidates.
 pub struct DenseIndex {
     dim: usize,
     config: HnswConfig,
     matrix: Vec<f32>,
-    hnsw: Hnsw<'static, f32, UnitDot>,
+    hnsw: Option<Hnsw<'static, f32, UnitDot>>,
     slots: usize,
 }
 
@@ -118,8 +127,9 @@ impl std::fmt::Debug for DenseIndex {
 }
 
 impl DenseIndex {
-    pub fn new(dim: usize, config: HnswConfig, capacity: usize) -> Self {
-        let hnsw = new_hnsw(&config, capacity);
+    /// `graph`: whether to keep an HNSW graph for [`candidates`](Self::candidates).
+    pub fn new(dim: usize, config: HnswConfig, capacity: usize, graph: bool) -> Self {
+        let hnsw = graph.then(|| new_hnsw(&config, capacity));
         Self {
             dim,
             config,
@@ -146,7 +156,9 @@ impl DenseIndex {
     pub fn push(&mut self, embedding: &[f32]) -> usize {
         let slot = self.slots;
         self.matrix.extend_from_slice(embedding);
-        self.hnsw.insert_slice((embedding, slot));
+        if let Some(hnsw) = &self.hnsw {
+            hnsw.insert_slice((embedding, slot));
+        }
         self.slots += 1;
         slot
     }
@@ -157,12 +169,14 @@ impl DenseIndex {
         for e in embeddings {
             self.matrix.extend_from_slice(e);
         }
-        let items: Vec<(&[f32], usize)> = embeddings
-            .iter()
-            .enumerate()
-            .map(|(i, e)| (e.as_slice(), first + i))
-            .collect();
-        self.hnsw.parallel_insert_slice(&items);
+        if let Some(hnsw) = &self.hnsw {
+            let items: Vec<(&[f32], usize)> = embeddings
+                .iter()
+                .enumerate()
+                .map(|(i, e)| (e.as_slice(), first + i))
+                .collect();
+            hnsw.parallel_insert_slice(&items);
+        }
         self.slots += embeddings.len();
     }
 
@@ -174,25 +188,26 @@ impl DenseIndex {
         f64::from(dot(query, self.embedding(slot)))
     }
 
-    /// Up to `limit` nearest slots with their cosine (approximate).
+    /// Up to `limit` nearest slots with their cosine (approximate; none without a graph).
     pub fn candidates(&self, query: &[f32], limit: usize) -> Vec<(usize, f64)> {
-        if self.slots == 0 || limit == 0 {
+        let Some(hnsw) = self.hnsw.as_ref().filter(|_| self.slots > 0 && limit > 0) else {
             return Vec::new();
-        }
+        };
         let ef = self.config.ef_search.max(limit);
-        self.hnsw
-            .search(query, limit, ef)
+        hnsw.search(query, limit, ef)
             .into_iter()
             .filter(|n| n.d_id < self.slots)
             .map(|n| (n.d_id, self.cosine(query, n.d_id)))
             .collect()
     }
 
-    /// Heap bytes per slot: our matrix row plus hnsw_rs's own copy and neighbour lists.
+    /// Heap bytes per slot: our matrix row, plus hnsw_rs's own copy and neighbour lists.
     pub fn bytes_per_slot(&self) -> usize {
         let vector = self.dim * 4;
-        let links = self.config.max_connections * 2 * 16;
-        2 * vector + links
+        match self.hnsw {
+            Some(_) => 2 * vector + self.config.max_connections * 2 * 16,
+            None => vector,
+        }
     }
 }
 

@@ -3,17 +3,19 @@
 //! `α·[(1−λ)·cos(z_q, z_p) + λ·lexical] + (1−α)·SP(G_q, G_p)`, where `lexical` mixes the
 //! merged graphs' TF-IDF with the views' side by side (see [`super::views`]).
 //!
-//! Exact mode scores every place. Fast mode takes candidates from HNSW over the embeddings and
-//! scores them exactly (they set the k-th score to beat); then it bounds every group of
-//! similar places (see [`super::groups`]) and opens only the groups whose bound can still reach
-//! the k-th best, best bound first. In an open group a member's real cosine tightens the bound
-//! before it is scored in full. Fast mode so returns exactly the exact top k, and the scores it
+//! Exact mode scores every place. Fast mode bounds every group of similar places (see
+//! [`super::groups`]): its sparse terms' maxima plus the cosine bound that a low-rank sketch of
+//! the embeddings gives for its leader (see [`super::sketch`]). It then opens the groups best
+//! bound first and stops at the first that cannot reach the k-th best score; in an open group
+//! a member's sketch bound, then its real cosine, must still let it reach that score before it
+//! is scored in full. Optionally (`search.candidates`) HNSW neighbours are scored first to
+//! set a score to beat. Fast mode so returns exactly the exact top k, and the scores it
 //! returns are always the exact ones.
 //!
 //! Places are numbered by *slot* in insertion order. Replacing or removing a place leaves a
 //! tombstone (HNSW cannot delete); [`Engine::compact`] rebuilds without them.
 
-use std::collections::HashMap;
+use std::collections::{BinaryHeap, HashMap};
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -24,6 +26,7 @@ use super::explain::{ExplainError, ScoreBreakdown};
 use super::geo::{GeoEvidence, GeoPrior};
 use super::groups::{Groups, TermMaxima};
 use super::lexical::{LexicalIndex, LexicalQuery, TermCounts};
+use super::sketch::{self, Sketch};
 use super::structural::{self, StructuralIndex};
 use super::views::{ViewEvidence, ViewIndex, ViewQuery, ViewTerms};
 use crate::graph::SceneGraph;
@@ -168,6 +171,7 @@ pub struct Engine {
     views: ViewIndex,
     structural: StructuralIndex,
     groups: Groups,
+    sketch: Sketch,
     maxima: Maxima,
     /// Whether `maxima` predate the last change to the groups or the sparse weights.
     maxima_stale: bool,
@@ -202,7 +206,7 @@ impl Engine {
         labelled: bool,
         capacity: usize,
     ) -> Self {
-        let dense = DenseIndex::new(dim, config.hnsw.clone(), capacity);
+        let dense = DenseIndex::new(dim, config.hnsw.clone(), capacity, config.candidates > 0);
         let views = ViewIndex::new(lexical_options(), config.max_views);
         let groups = Groups::new(dim, &config.hnsw);
         Self {
@@ -217,6 +221,7 @@ impl Engine {
             views,
             structural: StructuralIndex::default(),
             groups,
+            sketch: Sketch::new(dim),
             maxima: Maxima::default(),
             maxima_stale: true,
             tombstones: 0,
@@ -247,6 +252,7 @@ impl Engine {
             embeddings.push(p.embedding);
         }
         engine.dense.extend(&embeddings);
+        engine.sketch = Sketch::fit(&engine.dense, sketch::RANK);
         engine.groups.form(&engine.dense);
         engine.refresh();
         Ok(engine)
@@ -297,6 +303,7 @@ impl Engine {
                     + self.views.bytes()
                     + self.structural.bytes()
                     + self.groups.bytes()
+                    + self.sketch.bytes()
                     + self.maxima.bytes())
                     / live,
         }
@@ -322,7 +329,8 @@ impl Engine {
             self.tombstone(old);
         }
         let slot = self.dense.push(&place.embedding);
-        self.groups.assign(slot, &place.embedding);
+        self.sketch.push(&place.embedding);
+        self.groups.assign(slot, &self.dense);
         self.maxima_stale = true;
         self.lexical.insert(slot, &place.terms);
         self.views.insert(slot, &place.views);
@@ -367,12 +375,18 @@ impl Engine {
     /// Rebuilds every structure without tombstones.
     pub fn compact(&mut self) {
         let keep: Vec<usize> = (0..self.metas.len()).filter(|&s| self.live[s]).collect();
-        let mut dense = DenseIndex::new(self.dim(), self.config.hnsw.clone(), keep.len());
+        let mut dense = DenseIndex::new(
+            self.dim(),
+            self.config.hnsw.clone(),
+            keep.len(),
+            self.config.candidates > 0,
+        );
         let embeddings: Vec<Vec<f32>> = keep
             .iter()
             .map(|&s| self.dense.embedding(s).to_vec())
             .collect();
         dense.extend(&embeddings);
+        self.sketch = Sketch::fit(&dense, sketch::RANK);
         self.groups = Groups::new(self.dim(), &self.config.hnsw);
         self.groups.form(&dense);
         self.maxima_stale = true;
@@ -395,9 +409,13 @@ impl Engine {
         self.tombstones = 0;
     }
 
-    /// True when lexical weights must be recomputed ([`Engine::refresh`]) before searching.
+    /// True when lexical weights must be recomputed ([`Engine::refresh`]) before searching,
+    /// or the embeddings' sketch refitted.
     pub fn needs_refresh(&self) -> bool {
-        self.maxima_stale || self.lexical.is_dirty() || self.views.is_dirty()
+        self.maxima_stale
+            || self.lexical.is_dirty()
+            || self.views.is_dirty()
+            || self.sketch.stale(self.dense.len())
     }
 
     /// Recomputes idf-dependent lexical weights, and the groups' term maxima, after inserts
@@ -405,6 +423,9 @@ impl Engine {
     pub fn refresh(&mut self) {
         if !self.needs_refresh() {
             return;
+        }
+        if self.sketch.stale(self.dense.len()) {
+            self.sketch = Sketch::fit(&self.dense, sketch::RANK);
         }
         self.lexical.refresh();
         self.views.refresh();
@@ -429,7 +450,8 @@ impl Engine {
     ) -> Option<Result<ScoreBreakdown, EngineError>> {
         let slot = *self.by_id.get(&id)?;
         let lq = self.lexical_query(query);
-        Some(self.breakdown_with(query, &lq, &SpQuery::new(&query.sp), slot))
+        let cos = self.dense.cosine(&query.embedding, slot);
+        Some(self.breakdown_with(query, &lq, &SpQuery::new(&query.sp), slot, cos))
     }
 
     fn lexical_query(&self, query: &EngineQuery) -> LexicalQueries {
@@ -446,8 +468,8 @@ impl Engine {
         lq: &LexicalQueries,
         spq: &SpQuery,
         slot: usize,
+        semantic: f64,
     ) -> Result<ScoreBreakdown, EngineError> {
-        let semantic = self.dense.cosine(&query.embedding, slot);
         let (lexical, views, structural) = self.sparse_scores(lq, spq, slot);
         let mut breakdown = ScoreBreakdown::fused(
             semantic,
@@ -533,8 +555,8 @@ impl Engine {
         let mut top = TopK::new(k);
         let mut scored = 0;
         let (mut groups, mut groups_opened, mut bound_entries) = (0, 0, 0);
-        let mut consider = |slot: usize, top: &mut TopK| -> Result<(), EngineError> {
-            if let Some(hit) = self.hit(query, &lq, &spq, slot, filter)? {
+        let mut consider = |slot: usize, cos: f64, top: &mut TopK| -> Result<(), EngineError> {
+            if let Some(hit) = self.hit(query, &lq, &spq, slot, cos, filter)? {
                 scored += 1;
                 top.push(slot, hit);
             }
@@ -542,17 +564,20 @@ impl Engine {
         };
         if exhaustive {
             for slot in 0..self.metas.len() {
-                consider(slot, &mut top)?;
+                consider(slot, self.dense.cosine(&query.embedding, slot), &mut top)?;
             }
         } else {
-            // Candidates from HNSW, scored exactly: they set the k-th score to beat.
-            let limit = self.config.candidates.max(k) * if restricted { 4 } else { 1 };
-            let candidates = self.dense.candidates(&query.embedding, limit);
             let mut is_candidate = vec![false; self.metas.len()];
-            for &(slot, _) in &candidates {
-                is_candidate[slot] = true;
-                consider(slot, &mut top)?;
+            // Optional HNSW candidates, scored exactly, set a k-th score to beat before the
+            // groups are bounded.
+            if self.config.candidates > 0 {
+                let limit = self.config.candidates.max(k) * if restricted { 4 } else { 1 };
+                for (slot, cos) in self.dense.candidates(&query.embedding, limit) {
+                    is_candidate[slot] = true;
+                    consider(slot, cos, &mut top)?;
+                }
             }
+            let sketched = self.sketch.query(&query.embedding);
             let geo_max = filter
                 .geo
                 .as_ref()
@@ -565,32 +590,42 @@ impl Engine {
             let (sparse, entries) = self.group_bounds(query, &lq);
             bound_entries = entries;
             groups = sparse.len();
-            // Best bound (with cosine ≤ 1) first, so the first group that cannot reach the
-            // k-th score ends the scan.
-            let mut order: Vec<(f64, u32)> = sparse
-                .iter()
-                .enumerate()
-                .map(|(g, &s)| (semantic + s + geo_max + slack, g as u32))
-                .collect();
-            order.sort_unstable_by(|a, b| b.0.total_cmp(&a.0));
-            for &(bound, g) in &order {
+            // Every group's bound from the sketch's bound on its leader's cosine; then best
+            // bound first, so the first group that cannot reach the k-th score ends the scan.
+            // A heap, not a sort: the scan usually ends after a few dozen of thousands.
+            let mut order = Vec::with_capacity(sparse.len());
+            for (g, &s) in sparse.iter().enumerate() {
+                let rest = s + geo_max + slack;
+                if !top.admits(semantic + rest) {
+                    continue;
+                }
+                let leader = self.sketch.cosine_bound(&sketched, self.groups.leader(g));
+                let bound = semantic * self.groups.cosine_bound(g, leader) + rest;
+                if top.admits(bound) {
+                    order.push(GroupBound(bound, g as u32));
+                }
+            }
+            let mut order = BinaryHeap::from(order);
+            while let Some(GroupBound(bound, g)) = order.pop() {
                 if !top.admits(bound) {
                     break;
                 }
                 let g = g as usize;
                 let rest = sparse[g] + geo_max + slack;
-                if !top.admits(semantic * self.groups.cosine_bound(g, &query.embedding) + rest) {
-                    continue;
-                }
                 groups_opened += 1;
+                // A member is scored in full only if its sketch bound, then its real cosine,
+                // still lets it reach the k-th score.
                 for &slot in self.groups.members(g) {
                     let slot = slot as usize;
                     if is_candidate[slot] || !self.live[slot] {
                         continue;
                     }
+                    if !top.admits(semantic * self.sketch.cosine_bound(&sketched, slot) + rest) {
+                        continue;
+                    }
                     let cos = self.dense.cosine(&query.embedding, slot);
                     if top.admits(semantic * cos + rest) {
-                        consider(slot, &mut top)?;
+                        consider(slot, cos, &mut top)?;
                     }
                 }
             }
@@ -662,12 +697,13 @@ impl Engine {
         lq: &LexicalQueries,
         spq: &SpQuery,
         slot: usize,
+        cos: f64,
         filter: &SearchFilter,
     ) -> Result<Option<Scored>, EngineError> {
         let Some(distance) = self.admits(slot, filter) else {
             return Ok(None);
         };
-        let breakdown = self.breakdown_with(query, lq, spq, slot)?;
+        let breakdown = self.breakdown_with(query, lq, spq, slot, cos)?;
         let geo = match (&filter.geo, distance) {
             (Some(g), Some(d)) => g.evidence(d),
             _ => None,
@@ -692,6 +728,29 @@ impl Maxima {
         self.place.bytes()
             + self.views.iter().map(TermMaxima::bytes).sum::<usize>()
             + self.structural.bytes()
+    }
+}
+
+/// A group's bound on its members' scores, ordered by the bound.
+struct GroupBound(f64, u32);
+
+impl PartialEq for GroupBound {
+    fn eq(&self, other: &Self) -> bool {
+        self.cmp(other).is_eq()
+    }
+}
+
+impl Eq for GroupBound {}
+
+impl PartialOrd for GroupBound {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl Ord for GroupBound {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        self.0.total_cmp(&other.0).then(other.1.cmp(&self.1))
     }
 }
 

@@ -1,6 +1,6 @@
 //! Places grouped by embedding direction, so that fast mode can bound, and skip, whole groups.
 //!
-//! A group keeps the direction of its members' mean, the widest angle θ of a member from it,
+//! A group keeps its leader's direction, the widest angle θ of a member from it,
 //! and (in [`TermMaxima`]) for every sparse term — node phrase, view term per position,
 //! shortest-path key — the largest weight any member has. For a query q every member's fused
 //! score is then at most
@@ -40,9 +40,8 @@ pub struct Groups {
     dim: usize,
     /// Group of every slot (`NONE` until assigned).
     of: Vec<u32>,
+    /// Per group, its slots; the first is the leader, whose embedding is the group's direction.
     members: Vec<Vec<u32>>,
-    /// The leader's (unit) embedding per group, `dim` floats each: the group's direction.
-    centroids: Vec<f32>,
     /// Widest angle of a member from its leader, plus [`ANGLE_SLACK`].
     spread: Vec<f64>,
     leaders: Hnsw<'static, f32, UnitDot>,
@@ -63,7 +62,6 @@ impl Groups {
             dim,
             of: Vec::new(),
             members: Vec::new(),
-            centroids: Vec::new(),
             spread: Vec::new(),
             leaders: new_hnsw(config, 1024),
         }
@@ -92,14 +90,15 @@ impl Groups {
     pub fn form(&mut self, dense: &DenseIndex) {
         for slot in 0..dense.len() {
             if self.group_of(slot).is_none() {
-                self.assign(slot, dense.embedding(slot));
+                self.assign(slot, dense);
             }
         }
     }
 
-    /// Puts `slot` (with its unit embedding) into the group of its nearest leader, or into a
-    /// group of its own.
-    pub fn assign(&mut self, slot: usize, embedding: &[f32]) {
+    /// Puts `slot` (its unit embedding held by `dense`) into the group of its nearest leader,
+    /// or into a group of its own.
+    pub fn assign(&mut self, slot: usize, dense: &DenseIndex) {
+        let embedding = dense.embedding(slot);
         if self.of.len() <= slot {
             self.of.resize(slot + 1, NONE);
         }
@@ -110,7 +109,7 @@ impl Groups {
             .map(|n| n.d_id)
             .filter(|&g| g < self.members.len());
         if let Some(g) = nearest {
-            let cos = dot(embedding, self.centroid(g));
+            let cos = dot(embedding, dense.embedding(self.leader(g)));
             if cos >= MIN_COSINE && self.members[g].len() < MAX_SIZE {
                 self.of[slot] = g as u32;
                 self.members[g].push(slot as u32);
@@ -121,25 +120,30 @@ impl Groups {
         let g = self.members.len();
         self.of[slot] = g as u32;
         self.members.push(vec![slot as u32]);
-        self.centroids.extend_from_slice(embedding);
         self.spread.push(ANGLE_SLACK);
         self.leaders.insert_slice((embedding, g));
     }
 
-    fn centroid(&self, group: usize) -> &[f32] {
-        &self.centroids[group * self.dim..(group + 1) * self.dim]
+    /// The slot whose embedding is the group's direction.
+    pub fn leader(&self, group: usize) -> usize {
+        self.members[group][0] as usize
     }
 
-    /// The largest cosine any member of `group` can have with the unit vector `query`.
-    pub fn cosine_bound(&self, group: usize, query: &[f32]) -> f64 {
-        let gap = angle(dot(query, self.centroid(group))) - self.spread[group];
+    /// The largest cosine any member of `group` can have with a unit query, given an upper
+    /// bound on the query's cosine with the group's leader (the real cosine, or a sketch's
+    /// bound on it: a larger cosine only narrows the angle, so the result stays a bound).
+    pub fn cosine_bound(&self, group: usize, leader_cosine: f64) -> f64 {
+        if self.members[group].len() == 1 {
+            return leader_cosine.min(1.0);
+        }
+        let gap = leader_cosine.clamp(-1.0, 1.0).acos() - self.spread[group];
         if gap <= 0.0 { 1.0 } else { gap.cos() }
     }
 
-    /// Heap bytes: slot assignment, member lists, and the leaders' vectors (kept here and in
-    /// their HNSW index).
+    /// Heap bytes: slot assignment, member lists, and the leaders' HNSW index (which keeps
+    /// its own copy of their vectors).
     pub fn bytes(&self) -> usize {
-        self.of.len() * 8 + self.members.len() * (24 + 8 + 16 * 24) + self.centroids.len() * 8
+        self.of.len() * 8 + self.members.len() * (24 + 8 + 16 * 24 + self.dim * 4)
     }
 }
 
@@ -214,8 +218,18 @@ mod tests {
         v.iter().map(|x| x / n).collect()
     }
 
+    /// The bound for `q` from its real cosine with the group's leader.
+    fn bound(groups: &Groups, dense: &DenseIndex, g: usize, q: &[f32]) -> f64 {
+        groups.cosine_bound(g, f64::from(dot(q, dense.embedding(groups.leader(g)))))
+    }
+
     fn index(vectors: &[Vec<f32>]) -> DenseIndex {
-        let mut d = DenseIndex::new(vectors[0].len(), HnswConfig::default(), vectors.len());
+        let mut d = DenseIndex::new(
+            vectors[0].len(),
+            HnswConfig::default(),
+            vectors.len(),
+            false,
+        );
         for v in vectors {
             d.push(v);
         }
@@ -252,13 +266,13 @@ mod tests {
             for (slot, v) in vectors.iter().enumerate() {
                 let g = groups.group_of(slot).expect("assigned");
                 let cos = f64::from(dot(&q, v));
-                assert!(groups.cosine_bound(g, &q) >= cos - 1e-7, "{slot}");
+                assert!(bound(&groups, &dense, g, &q) >= cos - 1e-7, "{slot}");
             }
         }
         // A query far from the first group is bounded well below 1 there.
         let q = unit(&[0.0, 0.0, 0.0, 1.0]);
         let g0 = groups.group_of(0).expect("assigned");
-        assert!(groups.cosine_bound(g0, &q) < 0.3);
+        assert!(bound(&groups, &dense, g0, &q) < 0.3);
     }
 
     #[test]
@@ -270,16 +284,16 @@ mod tests {
         assert_eq!(groups.len(), 2);
         vectors.push(unit(&[0.97, 0.05, 0.0]));
         let slot = dense.push(&vectors[2]);
-        groups.assign(slot, &vectors[2]);
+        groups.assign(slot, &dense);
         assert_eq!(groups.group_of(2), groups.group_of(0));
         vectors.push(unit(&[0.0, 0.0, 1.0]));
         let slot = dense.push(&vectors[3]);
-        groups.assign(slot, &vectors[3]);
+        groups.assign(slot, &dense);
         assert_eq!(groups.len(), 3);
         let q = unit(&[0.9, 0.3, 0.0]);
         for (slot, v) in vectors.iter().enumerate() {
             let g = groups.group_of(slot).expect("assigned");
-            assert!(groups.cosine_bound(g, &q) >= f64::from(dot(&q, v)) - 1e-7);
+            assert!(bound(&groups, &dense, g, &q) >= f64::from(dot(&q, v)) - 1e-7);
         }
     }
 

@@ -15,6 +15,7 @@ pub mod explain;
 pub mod geo;
 pub mod groups;
 pub mod lexical;
+pub mod sketch;
 pub mod structural;
 pub mod views;
 
