@@ -529,7 +529,7 @@ fn views_enter_the_lexical_score_side_by_side() {
 fn fast_stays_exact_across_sketch_fits_on_embeddings_wider_than_the_sketch() {
     const WIDE: usize = 96;
     let mut rng = ChaCha8Rng::seed_from_u64(21);
-    let mut wide = |rng: &mut ChaCha8Rng| {
+    let wide = |rng: &mut ChaCha8Rng| {
         // Mostly a 10-d signal, with isotropic noise the sketch cannot hold.
         let latent: Vec<f32> = (0..10).map(|_| rng.random_range(-1.0f32..1.0)).collect();
         let v: Vec<f32> = (0..WIDE)
