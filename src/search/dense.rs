@@ -108,6 +108,50 @@ fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
     sum
 }
 
+/// Dot product accumulated in f64 (the sketch's projections, whose residual norms must not
+/// lose the small remainder of `|p|² − |Bp|²`): 16 lanes, AVX2 chosen at run time, the same
+/// bits either way.
+pub fn dot_wide(a: &[f32], b: &[f32]) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2, checked just above.
+        return unsafe { dot_wide_avx2(a, b) };
+    }
+    dot_wide_lanes(a, b)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn dot_wide_avx2(a: &[f32], b: &[f32]) -> f64 {
+    dot_wide_lanes(a, b)
+}
+
+#[inline(always)]
+fn dot_wide_lanes(a: &[f32], b: &[f32]) -> f64 {
+    const LANES: usize = 16;
+    let n = a.len().min(b.len());
+    let mut acc = [0.0f64; LANES];
+    let (ca, cb) = (a[..n].chunks_exact(LANES), b[..n].chunks_exact(LANES));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for i in 0..LANES {
+            acc[i] += f64::from(x[i]) * f64::from(y[i]);
+        }
+    }
+    let mut width = LANES / 2;
+    while width > 0 {
+        for i in 0..width {
+            acc[i] += acc[i + width];
+        }
+        width /= 2;
+    }
+    let mut sum = acc[0];
+    for (x, y) in ra.iter().zip(rb) {
+        sum += f64::from(*x) * f64::from(*y);
+    }
+    sum
+}
+
 /// Embeddings by slot, plus the HNSW graph over them when fast mode takes HNSW candidates.
 pub struct DenseIndex {
     dim: usize,
@@ -253,5 +297,17 @@ mod tests {
             14.0,
             "the shorter length"
         );
+        for n in [0usize, 5, 16, 17, 64, 1000] {
+            let a: Vec<f32> = (0..n).map(|i| (i as f32 * 0.37).sin()).collect();
+            let b: Vec<f32> = (0..n).map(|i| (i as f32 * 0.11).cos()).collect();
+            let wide: f64 = a
+                .iter()
+                .zip(&b)
+                .map(|(x, y)| f64::from(*x) * f64::from(*y))
+                .sum();
+            let got = dot_wide(&a, &b);
+            assert!((got - wide).abs() < 1e-12 * (1.0 + wide.abs()), "{n}");
+            assert_eq!(got.to_bits(), dot_wide_lanes(&a, &b).to_bits(), "{n}");
+        }
     }
 }

@@ -23,7 +23,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::dense::{DenseIndex, dot};
+use super::dense::{DenseIndex, dot, dot_wide};
 
 /// Directions kept. 64 costs 256 bytes per place; 32 let through six times as many places,
 /// 128 a third fewer at twice the bytes and scan time.
@@ -123,17 +123,13 @@ impl Sketch {
 
     /// Coordinates (f32) and the residual's norm (from the norms, in f64).
     fn project(&self, v: &[f32]) -> (Vec<f32>, f64) {
-        let norm2: f64 = v.iter().map(|&x| f64::from(x) * f64::from(x)).sum();
+        let norm2 = dot_wide(v, v);
         let mut kept = 0.0;
         let coords = self
             .basis
             .chunks_exact(self.dim.max(1))
             .map(|row| {
-                let c: f64 = row
-                    .iter()
-                    .zip(v)
-                    .map(|(&b, &x)| f64::from(b) * f64::from(x))
-                    .sum();
+                let c = dot_wide(row, v);
                 kept += c * c;
                 c as f32
             })
