@@ -42,6 +42,9 @@ pub struct Groups {
     of: Vec<u32>,
     /// Per group, its slots; the first is the leader, whose embedding is the group's direction.
     members: Vec<Vec<u32>>,
+    /// The leaders again, contiguous: the scan over every group's bound reads them in turn,
+    /// and one pointer chase per group into its member list dominated it.
+    leader_slots: Vec<u32>,
     /// Widest angle of a member from its leader, plus [`ANGLE_SLACK`].
     spread: Vec<f64>,
     leaders: Hnsw<'static, f32, UnitDot>,
@@ -62,6 +65,7 @@ impl Groups {
             dim,
             of: Vec::new(),
             members: Vec::new(),
+            leader_slots: Vec::new(),
             spread: Vec::new(),
             leaders: new_hnsw(config, 1024),
         }
@@ -120,13 +124,14 @@ impl Groups {
         let g = self.members.len();
         self.of[slot] = g as u32;
         self.members.push(vec![slot as u32]);
+        self.leader_slots.push(slot as u32);
         self.spread.push(ANGLE_SLACK);
         self.leaders.insert_slice((embedding, g));
     }
 
     /// The slot whose embedding is the group's direction.
     pub fn leader(&self, group: usize) -> usize {
-        self.members[group][0] as usize
+        self.leader_slots[group] as usize
     }
 
     /// The largest cosine any member of `group` can have with a unit query, given an upper
@@ -143,7 +148,7 @@ impl Groups {
     /// Heap bytes: slot assignment, member lists, and the leaders' HNSW index (which keeps
     /// its own copy of their vectors).
     pub fn bytes(&self) -> usize {
-        self.of.len() * 8 + self.members.len() * (24 + 8 + 16 * 24 + self.dim * 4)
+        self.of.len() * 8 + self.members.len() * (24 + 8 + 4 + 16 * 24 + self.dim * 4)
     }
 }
 
