@@ -170,12 +170,13 @@ fn bench(c: &mut Criterion) {
     // The shipped configuration, with T2G_SEARCH__* overrides (e.g. T2G_SEARCH__CANDIDATES=20).
     let config = Config::load(None).expect("configuration").search;
     for &n in &sizes {
-        let started = std::time::Instant::now();
         let places = match n {
             0 => data.train.take().expect("train places"),
             n => synthetic(&data, n, 1),
         };
         let n = places.len();
+        // The engine's build alone (the service's start-up after reading SQLite).
+        let started = std::time::Instant::now();
         let engine = Engine::build(config.clone(), 1024, true, places).expect("engine");
         let build_s = started.elapsed().as_secs_f64();
         let f = SearchFilter::default();
