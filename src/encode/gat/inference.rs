@@ -24,6 +24,8 @@
 //!    16-node graph with the default size).
 //! 4. **Softmax and message passing in plain loops** over the `E + N` messages, instead of
 //!    gathered `[E + N, H, C]` tensors and scatter-adds.
+//! 5. **Weights packed once** ([`PackedMatrix`]): products take the weights in the layout
+//!    candle's matmul would copy them into on every call, with the same results bit for bit.
 //!
 //! The snapshot does not follow later changes of the model's variables (training): take a new
 //! one after training. It computes in f32 on the CPU whatever the model's dtype and device.
@@ -32,6 +34,7 @@ use candle_core::{DType, Device, Tensor};
 
 use super::conv::FoldedConv;
 use super::model::check_features;
+use super::packed::PackedMatrix;
 use super::{GatConfig, GatError, GraphTensors, PhraseFeatures, Result};
 use crate::graph::SceneGraph;
 
@@ -45,26 +48,28 @@ pub struct GatInference {
     last: LastLayer,
     /// `[edge_dim, layers·H]`: the edge-attention matrices of all layers side by side, so every
     /// edge's logits for every layer come from one matmul.
-    att_edge: Tensor,
+    att_edge: PackedMatrix,
     heads: usize,
     negative_slope: f32,
     /// `[pooled, out]`.
-    proj_weight: Tensor,
+    proj_weight: PackedMatrix,
     proj_bias: Vec<f32>,
 }
 
 struct HiddenLayer {
     /// `[in, H·C + 2H]`: `lin.weight`, then the folded source and target attention columns.
-    weight: Tensor,
+    weight: PackedMatrix,
     bias: Vec<f32>,
     hidden: usize,
 }
 
 struct LastLayer {
-    /// `[in, 2H]`: folded source and target attention columns.
+    /// `[in, 2H]`: folded source and target attention columns. Left to candle: for a few
+    /// rows its matmul sums this narrow product in another order than a packed one would
+    /// (see [`super::packed`]).
     att_node: Tensor,
-    /// `[H, in, C]`: head `h`'s columns of `lin.weight`, contiguous.
-    lin_heads: Tensor,
+    /// `[in, C]` per head: head `h`'s columns of `lin.weight`.
+    lin_heads: Vec<PackedMatrix>,
     bias: Vec<f32>,
     hidden: usize,
     concat: bool,
@@ -89,7 +94,10 @@ impl GatInference {
         proj_bias: &Tensor,
     ) -> Result<Self> {
         let f32_cpu = |t: &Tensor| t.to_device(&Device::Cpu)?.to_dtype(DType::F32);
-        let att_edge = Tensor::cat(&layers.iter().map(|l| &l.att_edge).collect::<Vec<_>>(), 1)?;
+        let att_edge = PackedMatrix::new(&Tensor::cat(
+            &layers.iter().map(|l| &l.att_edge).collect::<Vec<_>>(),
+            1,
+        )?)?;
         let mut layers = layers;
         let last = layers
             .pop()
@@ -100,18 +108,15 @@ impl GatInference {
             .into_iter()
             .map(|l| {
                 Ok(HiddenLayer {
-                    weight: Tensor::cat(&[&l.lin, &l.att_node], 1)?,
+                    weight: PackedMatrix::new(&Tensor::cat(&[&l.lin, &l.att_node], 1)?)?,
                     bias: l.bias,
                     hidden: l.hidden,
                 })
             })
             .collect::<Result<Vec<_>>>()?;
-        let (in_dim, _) = last.lin.dims2()?;
-        let lin_heads = last
-            .lin
-            .reshape((in_dim, heads, last.hidden))?
-            .transpose(0, 1)?
-            .contiguous()?;
+        let lin_heads = (0..heads)
+            .map(|h| PackedMatrix::new(&last.lin.narrow(1, h * last.hidden, last.hidden)?))
+            .collect::<Result<Vec<_>>>()?;
         Ok(Self {
             config,
             encoder_id,
@@ -126,7 +131,7 @@ impl GatInference {
             att_edge,
             heads,
             negative_slope,
-            proj_weight: f32_cpu(proj_weight)?,
+            proj_weight: PackedMatrix::new(proj_weight)?,
             proj_bias: f32_cpu(proj_bias)?.to_vec1::<f32>()?,
         })
     }
@@ -183,25 +188,21 @@ impl GatInference {
         let messages = Messages::new(batch);
         let edge_logits = self.edge_logits(batch, &messages)?;
 
-        let mut x = batch
-            .node_features
-            .to_device(&Device::Cpu)?
-            .to_dtype(DType::F32)?;
+        let mut x = f32_values(&batch.node_features)?;
         for (l, layer) in self.hidden.iter().enumerate() {
             x = self.hidden_layer(l, layer, &x, &messages, &edge_logits)?;
         }
         let pooled = self.last_layer_pooled(&x, batch, &messages, &edge_logits)?;
 
-        let z = Tensor::from_vec(pooled, (graphs, self.last.out_dim()), &Device::Cpu)?
-            .matmul(&self.proj_weight)?
-            .to_vec2::<f32>()?;
+        let z = self.proj_weight.matmul(&pooled, graphs)?;
         let counts = batch.node_counts();
-        Ok(z.into_iter()
+        Ok(z.chunks_exact(self.proj_weight.n())
             .zip(counts)
-            .map(|(mut row, count)| {
+            .map(|(row, count)| {
                 if count == 0 {
                     return vec![0.0; out_dim];
                 }
+                let mut row = row.to_vec();
                 row.iter_mut()
                     .zip(&self.proj_bias)
                     .for_each(|(v, b)| *v += b);
@@ -221,13 +222,9 @@ impl GatInference {
         if e == 0 {
             return Ok(logits);
         }
-        let projected = batch
-            .edge_features
-            .to_device(&Device::Cpu)?
-            .to_dtype(DType::F32)?
-            .matmul(&self.att_edge)?
-            .flatten_all()?
-            .to_vec1::<f32>()?;
+        let projected = self
+            .att_edge
+            .matmul(&f32_values(&batch.edge_features)?, e)?;
         let (edge_rows, loop_rows) = logits.split_at_mut(e * width);
         edge_rows.copy_from_slice(&projected);
         let mut in_degree = vec![0u32; n];
@@ -288,19 +285,19 @@ impl GatInference {
         alpha
     }
 
-    /// A concatenating hidden layer followed by ELU: `[N, in] → [N, H·C]`.
+    /// A concatenating hidden layer followed by ELU: `[N, in] → [N, H·C]` (row-major).
     fn hidden_layer(
         &self,
         l: usize,
         layer: &HiddenLayer,
-        x: &Tensor,
+        x: &[f32],
         messages: &Messages,
         edge_logits: &[f32],
-    ) -> Result<Tensor> {
+    ) -> Result<Vec<f32>> {
         let (h, c) = (self.heads, layer.hidden);
         let hc = h * c;
         let stride = hc + 2 * h;
-        let y = x.matmul(&layer.weight)?.flatten_all()?.to_vec1::<f32>()?;
+        let y = layer.weight.matmul(x, messages.nodes)?;
         let alpha = self.attention(l, &y, stride, hc, messages, edge_logits);
         let n = messages.nodes;
         let mut out = vec![0f32; n * hc];
@@ -323,14 +320,14 @@ impl GatInference {
                 };
             }
         }
-        Ok(Tensor::from_vec(out, (n, hc), &Device::Cpu)?)
+        Ok(out)
     }
 
     /// The last layer followed by global mean pooling, `[N, in] → [graphs][pooled]` flattened,
     /// through `β` (module docs, point 3).
     fn last_layer_pooled(
         &self,
-        x: &Tensor,
+        x: &[f32],
         batch: &GraphTensors,
         messages: &Messages,
         edge_logits: &[f32],
@@ -338,9 +335,13 @@ impl GatInference {
         let last = &self.last;
         let (h, c) = (self.heads, last.hidden);
         let layer = self.config.layers - 1;
-        let node_logits = x.matmul(&last.att_node)?.flatten_all()?.to_vec1::<f32>()?;
-        let alpha = self.attention(layer, &node_logits, 2 * h, 0, messages, edge_logits);
         let n = messages.nodes;
+        let in_dim = x.len() / n;
+        let node_logits = Tensor::from_slice(x, (n, in_dim), &Device::Cpu)?
+            .matmul(&last.att_node)?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
+        let alpha = self.attention(layer, &node_logits, 2 * h, 0, messages, edge_logits);
         let mut beta = vec![0f32; n * h];
         for (row, &s) in alpha.chunks_exact(h).zip(&messages.src) {
             beta[s * h..(s + 1) * h]
@@ -351,8 +352,6 @@ impl GatInference {
         // v[h][g] = Σ_{j in g} β_jh x_j / (N_g · H or N_g).
         let graphs = batch.num_graphs;
         let counts = batch.node_counts();
-        let (_, in_dim) = x.dims2()?;
-        let x = x.flatten_all()?.to_vec1::<f32>()?;
         let head_div = if last.concat { 1.0 } else { h as f32 };
         let mut v = vec![0f32; h * graphs * in_dim];
         for (j, (row, &g)) in x.chunks_exact(in_dim).zip(&batch.graph_index).enumerate() {
@@ -364,10 +363,12 @@ impl GatInference {
                 acc.iter_mut().zip(row).for_each(|(a, xv)| *a += coef * xv);
             }
         }
-        let per_head = Tensor::from_vec(v, (h, graphs, in_dim), &Device::Cpu)?
-            .matmul(&last.lin_heads)?
-            .flatten_all()?
-            .to_vec1::<f32>()?; // [H, graphs, C]
+        // [H, graphs, C]
+        let mut per_head = Vec::with_capacity(h * graphs * c);
+        for (k, weights) in last.lin_heads.iter().enumerate() {
+            let rows = &v[k * graphs * in_dim..(k + 1) * graphs * in_dim];
+            per_head.extend(weights.matmul(rows, graphs)?);
+        }
         let width = last.out_dim();
         let mut pooled = vec![0f32; graphs * width];
         for (g, out) in pooled.chunks_exact_mut(width).enumerate() {
@@ -415,4 +416,12 @@ impl Messages {
     fn len(&self) -> usize {
         self.src.len()
     }
+}
+
+/// A tensor's values in f32, row-major.
+fn f32_values(t: &Tensor) -> Result<Vec<f32>> {
+    Ok(t.to_device(&Device::Cpu)?
+        .to_dtype(DType::F32)?
+        .flatten_all()?
+        .to_vec1::<f32>()?)
 }

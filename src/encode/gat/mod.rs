@@ -45,6 +45,7 @@ mod features;
 mod inference;
 mod loss;
 mod model;
+mod packed;
 pub mod pairs;
 mod train;
 
