@@ -121,20 +121,35 @@ impl PlaceBuilder {
         &self,
         frames: &[FrameInput],
     ) -> Result<(SceneGraph, Vec<SceneGraph>), PlaceError> {
-        if frames.is_empty() {
-            return Err(PlaceError::NoFrames);
-        }
         let mut built = Vec::with_capacity(frames.len());
         for (index, input) in frames.iter().enumerate() {
             let graph = self.frame_graph(index, input)?;
             let id = match input {
                 FrameInput::Description { id, .. } | FrameInput::Graph { id, .. } => id.clone(),
             };
-            built.push(match id {
+            built.push((id, graph));
+        }
+        self.merge(built)
+    }
+
+    /// [`build_with_frames`](Self::build_with_frames) from frame graphs already made by
+    /// [`frame_graph`](Self::frame_graph), with each frame's id: for callers that needed the
+    /// frame graphs anyway (parsing a description again only to merge it cost as much as the
+    /// first parse).
+    pub fn merge(
+        &self,
+        frames: Vec<(Option<String>, SceneGraph)>,
+    ) -> Result<(SceneGraph, Vec<SceneGraph>), PlaceError> {
+        if frames.is_empty() {
+            return Err(PlaceError::NoFrames);
+        }
+        let built: Vec<Frame> = frames
+            .into_iter()
+            .map(|(id, graph)| match id {
                 Some(id) => Frame::with_id(id, graph),
                 None => Frame::new(graph),
-            });
-        }
+            })
+            .collect();
         let place = merge_frames(&built, &self.merge);
         let place_limits = GraphLimits {
             max_attributes: usize::MAX,

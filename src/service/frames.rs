@@ -12,7 +12,7 @@ use super::config::ParserBackend;
 use super::error::ServiceError;
 use crate::caption::{CaptionCache, CaptionKey, ImageInput};
 use crate::graph::SceneGraph;
-use crate::place::FrameInput;
+use crate::place::{FrameInput, PlaceError};
 use crate::store::{FrameKind, NewFrame, Store};
 
 /// A frame ready for parsing, with what it came from.
@@ -49,6 +49,18 @@ impl CaptionCache for StoreCaptionCache<'_> {
         if let Err(e) = self.0.put_caption(key, caption).await {
             tracing::warn!(error = %e, "caption cache write failed");
         }
+    }
+}
+
+/// What a frame merges as: its frame graph, already made, or an input still to accept.
+enum Merge {
+    Made(Option<String>, SceneGraph),
+    Input(FrameInput),
+}
+
+fn frame_id(input: &FrameInput) -> Option<String> {
+    match input {
+        FrameInput::Description { id, .. } | FrameInput::Graph { id, .. } => id.clone(),
     }
 }
 
@@ -264,7 +276,9 @@ impl Service {
         let mut frame_graphs = Vec::with_capacity(frames.len());
         for (index, f) in frames.iter().enumerate() {
             // Rule-parsed and client frames merge from their original input, exactly as
-            // `t2g eval` builds places; LLM graphs merge as the graphs the LLM gave.
+            // `t2g eval` builds places; LLM graphs merge as the graphs the LLM gave. The frame
+            // graph of the original input is the one just made: it merges as it is, not
+            // parsed a second time.
             let (graph, parser, merge_input) =
                 match (&f.input, self.config.parse.backend, &self.llm_parser) {
                     (
@@ -277,21 +291,28 @@ impl Service {
                                 id: id.clone(),
                                 graph: g.clone(),
                             };
-                            (g, format!("llm:{}", llm.client().model()), input)
+                            (
+                                g,
+                                format!("llm:{}", llm.client().model()),
+                                Merge::Input(input),
+                            )
                         }
                         Err(e) => {
                             tracing::warn!(error = %e, "LLM parser failed; using the rule parser");
                             let g = self.builder.frame_graph(index, &f.input)?;
-                            (g, "rules".to_owned(), f.input.clone())
+                            let merge = Merge::Made(frame_id(&f.input), g.clone());
+                            (g, "rules".to_owned(), merge)
                         }
                     },
                     (FrameInput::Description { .. }, _, _) => {
                         let g = self.builder.frame_graph(index, &f.input)?;
-                        (g, "rules".to_owned(), f.input.clone())
+                        let merge = Merge::Made(frame_id(&f.input), g.clone());
+                        (g, "rules".to_owned(), merge)
                     }
                     (FrameInput::Graph { .. }, _, _) => {
                         let g = self.builder.frame_graph(index, &f.input)?;
-                        (g, "client".to_owned(), f.input.clone())
+                        let merge = Merge::Made(frame_id(&f.input), g.clone());
+                        (g, "client".to_owned(), merge)
                     }
                 };
             if keep_frames {
@@ -310,7 +331,19 @@ impl Service {
             frame_graphs.push(graph);
             inputs.push(merge_input);
         }
-        let place = self.builder.build(&inputs)?;
+        // LLM graphs are accepted (validated, normalised) here, after every frame was parsed,
+        // as `build` did.
+        let merge = inputs
+            .into_iter()
+            .enumerate()
+            .map(|(index, m)| match m {
+                Merge::Made(id, graph) => Ok((id, graph)),
+                Merge::Input(input) => {
+                    Ok((frame_id(&input), self.builder.frame_graph(index, &input)?))
+                }
+            })
+            .collect::<Result<Vec<_>, PlaceError>>()?;
+        let (place, _) = self.builder.merge(merge)?;
         if place.nodes.is_empty() {
             return Err(ServiceError::Invalid(
                 "no static object was recognised in the frames (vehicles, people and weather \
