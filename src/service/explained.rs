@@ -223,7 +223,10 @@ impl Service {
                 // Deleted between search and explanation: nothing corresponds.
                 None => Vec::new(),
             };
-            let match_id = uuid::Uuid::new_v4().simple().to_string();
+            // Time-ordered (UUID v7, same 32 hex digits as before): match ids are the key of
+            // the `matches` table and its autoindex, where random ids made every insert touch
+            // (and the WAL rewrite) a random B-tree page; ordered ones append to the last.
+            let match_id = uuid::Uuid::now_v7().simple().to_string();
             candidates.push(CandidateOut {
                 place_id: hit.meta.id,
                 key: hit.meta.key.clone(),

@@ -124,7 +124,9 @@ impl Service {
             geo: input.geo.clone(),
         };
         let query = Arc::new(RecentQuery {
-            id: uuid::Uuid::new_v4().simple().to_string(),
+            // Time-ordered, as match ids (see `rank_matches`): the key of `queries` and of
+            // the `matches.query_id` index.
+            id: uuid::Uuid::now_v7().simple().to_string(),
             graph: query_graph.clone(),
             alpha: choice.clone(),
             request: serde_json::to_value(redacted(&input)).unwrap_or_default(),
