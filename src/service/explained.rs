@@ -11,7 +11,7 @@
 
 use std::collections::HashMap;
 use std::num::NonZeroUsize;
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Instant;
 
 use lru::LruCache;
@@ -43,6 +43,12 @@ pub struct PlaceGraph {
     pub json: Arc<str>,
     /// [`Node::phrase`] of each node.
     pub phrases: Vec<String>,
+    /// The phrase vector of each of `phrases`, set by the first query that ranks this graph
+    /// and shared by every later one: looking a candidate's phrases up in the phrase cache
+    /// again on every query (~200 locked LRU lookups, and sorting them) was half of the time
+    /// spent on matched nodes. They are the phrase cache's own vectors (the phrase encoder of
+    /// a process does not change; the cache is dropped with the graph when the place changes).
+    vectors: OnceLock<Vec<Arc<[f32]>>>,
 }
 
 impl PlaceGraph {
@@ -54,6 +60,7 @@ impl PlaceGraph {
             graph,
             json: json.into(),
             phrases,
+            vectors: OnceLock::new(),
         })
     }
 }
@@ -182,8 +189,16 @@ impl Service {
             tokio::runtime::Handle::current().block_on(self.place_graphs.get(&self.store, &ids))?;
 
         let query_phrases: Vec<String> = query.graph.nodes.iter().map(Node::phrase).collect();
+        // The query's phrases and those of candidates no query has ranked before, in one call
+        // (its misses are encoded in one batch).
+        let cold: Vec<&PlaceGraph> = graphs
+            .iter()
+            .flatten()
+            .filter(|g| g.vectors.get().is_none())
+            .map(|g| &**g)
+            .collect();
         let mut phrases: Vec<&str> = query_phrases.iter().map(String::as_str).collect();
-        for g in graphs.iter().flatten() {
+        for g in &cold {
             phrases.extend(g.phrases.iter().map(String::as_str));
         }
         phrases.sort_unstable();
@@ -192,17 +207,18 @@ impl Service {
             .models
             .phrases_shared(&phrases)
             .map_err(|e| ServiceError::Internal(format!("phrase vectors: {e:#}")))?;
-        let by_phrase: HashMap<&str, &[f32]> = phrases
-            .iter()
-            .copied()
-            .zip(vectors.iter().map(|v| &**v))
-            .collect();
-        let lookup = |ps: &[String]| -> Vec<&[f32]> {
-            ps.iter()
-                .map(|p| by_phrase.get(p.as_str()).copied().unwrap_or(&[]))
-                .collect()
+        let by_phrase: HashMap<&str, &Arc<[f32]>> = phrases.iter().copied().zip(&vectors).collect();
+        let lookup = |p: &String| -> Arc<[f32]> {
+            by_phrase
+                .get(p.as_str())
+                .map_or_else(|| Arc::from(Vec::new()), |v| Arc::clone(v))
         };
-        let query_vectors = lookup(&query_phrases);
+        for g in cold {
+            // Another query may have set them meanwhile: the same cached vectors.
+            let _ = g.vectors.set(g.phrases.iter().map(lookup).collect());
+        }
+        let query_vectors: Vec<Arc<[f32]>> = query_phrases.iter().map(lookup).collect();
+        let query_vectors: Vec<&[f32]> = query_vectors.iter().map(|v| &**v).collect();
         let threshold = ExplainOptions::default().threshold;
 
         let mut candidates = Vec::with_capacity(hits.len());
@@ -210,7 +226,11 @@ impl Service {
         for (rank, (hit, graph)) in hits.into_iter().zip(graphs.iter().cloned()).enumerate() {
             let matched_nodes = match &graph {
                 Some(g) => {
-                    let place_vectors = lookup(&g.phrases);
+                    let place_vectors: Vec<&[f32]> = g
+                        .vectors
+                        .get()
+                        .map(|vs| vs.iter().map(|v| &**v).collect())
+                        .unwrap_or_default();
                     top_correspondences(&query_vectors, &place_vectors, threshold)
                         .into_iter()
                         .map(|(i, j, similarity)| MatchedNode {
