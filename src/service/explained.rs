@@ -246,7 +246,11 @@ impl Service {
             // Time-ordered (UUID v7, same 32 hex digits as before): match ids are the key of
             // the `matches` table and its autoindex, where random ids made every insert touch
             // (and the WAL rewrite) a random B-tree page; ordered ones append to the last.
-            let match_id = uuid::Uuid::now_v7().simple().to_string();
+            // Without a counter context: past the millisecond, all 74 bits stay random, so
+            // one id does not give away its neighbours'.
+            let match_id = uuid::Uuid::new_v7(uuid::Timestamp::now(uuid::NoContext))
+                .simple()
+                .to_string();
             candidates.push(CandidateOut {
                 place_id: hit.meta.id,
                 key: hit.meta.key.clone(),

@@ -126,7 +126,9 @@ impl Service {
         let query = Arc::new(RecentQuery {
             // Time-ordered, as match ids (see `rank_matches`): the key of `queries` and of
             // the `matches.query_id` index.
-            id: uuid::Uuid::now_v7().simple().to_string(),
+            id: uuid::Uuid::new_v7(uuid::Timestamp::now(uuid::NoContext))
+                .simple()
+                .to_string(),
             graph: query_graph.clone(),
             alpha: choice.clone(),
             request: serde_json::to_value(redacted(&input)).unwrap_or_default(),
