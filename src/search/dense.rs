@@ -82,28 +82,53 @@ unsafe fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
 
 #[inline(always)]
 fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
-    const LANES: usize = 32;
+    lanes::<f32, 32>(a, b)
+}
+
+/// What a lane-wise dot product accumulates in.
+trait Accumulator: Copy + Default + std::ops::AddAssign {
+    fn product(x: f32, y: f32) -> Self;
+}
+
+impl Accumulator for f32 {
+    #[inline(always)]
+    fn product(x: f32, y: f32) -> Self {
+        x * y
+    }
+}
+
+impl Accumulator for f64 {
+    #[inline(always)]
+    fn product(x: f32, y: f32) -> Self {
+        f64::from(x) * f64::from(y)
+    }
+}
+
+/// `L` independent accumulators over the common length, summed pairwise, then the remainder.
+#[inline(always)]
+fn lanes<A: Accumulator, const L: usize>(a: &[f32], b: &[f32]) -> A {
     let n = a.len().min(b.len());
-    let mut acc = [0.0f32; LANES];
-    let (ca, cb) = (a[..n].chunks_exact(LANES), b[..n].chunks_exact(LANES));
+    let mut acc = [A::default(); L];
+    let (ca, cb) = (a[..n].chunks_exact(L), b[..n].chunks_exact(L));
     let (ra, rb) = (ca.remainder(), cb.remainder());
     for (x, y) in ca.zip(cb) {
-        for i in 0..LANES {
-            acc[i] += x[i] * y[i];
+        for i in 0..L {
+            acc[i] += A::product(x[i], y[i]);
         }
     }
-    // Pairwise: a running sum over the lanes would be a chain of 31 dependent additions,
+    // Pairwise: a running sum over the lanes would be a chain of L − 1 dependent additions,
     // which dominates the short (sketch) vectors.
-    let mut width = LANES / 2;
+    let mut width = L / 2;
     while width > 0 {
         for i in 0..width {
-            acc[i] += acc[i + width];
+            let upper = acc[i + width];
+            acc[i] += upper;
         }
         width /= 2;
     }
     let mut sum = acc[0];
     for (x, y) in ra.iter().zip(rb) {
-        sum += x * y;
+        sum += A::product(*x, *y);
     }
     sum
 }
@@ -128,28 +153,7 @@ unsafe fn dot_wide_avx2(a: &[f32], b: &[f32]) -> f64 {
 
 #[inline(always)]
 fn dot_wide_lanes(a: &[f32], b: &[f32]) -> f64 {
-    const LANES: usize = 16;
-    let n = a.len().min(b.len());
-    let mut acc = [0.0f64; LANES];
-    let (ca, cb) = (a[..n].chunks_exact(LANES), b[..n].chunks_exact(LANES));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for i in 0..LANES {
-            acc[i] += f64::from(x[i]) * f64::from(y[i]);
-        }
-    }
-    let mut width = LANES / 2;
-    while width > 0 {
-        for i in 0..width {
-            acc[i] += acc[i + width];
-        }
-        width /= 2;
-    }
-    let mut sum = acc[0];
-    for (x, y) in ra.iter().zip(rb) {
-        sum += f64::from(*x) * f64::from(*y);
-    }
-    sum
+    lanes::<f64, 16>(a, b)
 }
 
 /// Embeddings by slot, plus the HNSW graph over them when fast mode takes HNSW candidates.
