@@ -10,8 +10,8 @@ use sqlx::sqlite::SqliteConnection;
 use t2g::eval::geo::haversine_m;
 use t2g::graph::SceneGraph;
 use t2g::store::{
-    CaptionKey, FrameKind, JobStatus, MatchGraph, NewFrame, NewJob, NewMatch, NewPlace, NewQuery,
-    PlaceFilter, Store, StoreConfig, StoreError, UpsertOutcome, now_ms,
+    CaptionKey, FrameKind, JobStatus, MATCH_GRAPH_SLACK_MS, MatchGraph, NewFrame, NewJob, NewMatch,
+    NewPlace, NewQuery, PlaceFilter, Store, StoreConfig, StoreError, UpsertOutcome, now_ms,
 };
 use t2g::traversal::Location;
 use tempfile::TempDir;
@@ -159,6 +159,60 @@ async fn reopen_keeps_data_and_does_not_rerun_migrations() {
         })
         .count();
     assert_eq!(applied, migrations as i64, "each migration applied once");
+}
+
+/// A database written before migration 0003 (matches indexed by their graph's hash) gets
+/// each kept graph's `used_at` from its newest match, and loses the two match indexes.
+#[tokio::test]
+async fn migration_0003_dates_kept_graphs_by_their_newest_match() {
+    let tmp = TempDir::new().unwrap();
+    let old = tmp.path().join("migrations");
+    std::fs::create_dir(&old).unwrap();
+    for name in ["0001_initial.sql", "0002_lazy_explanations.sql"] {
+        let from = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("migrations")
+            .join(name);
+        std::fs::copy(from, old.join(name)).unwrap();
+    }
+    let url = format!(
+        "sqlite://{}?mode=rwc",
+        tmp.path().join("t2g.sqlite").display()
+    );
+    let mut conn = SqliteConnection::connect(&url).await.unwrap();
+    sqlx::migrate::Migrator::new(old.as_path())
+        .await
+        .unwrap()
+        .run(&mut conn)
+        .await
+        .unwrap();
+    sqlx::raw_sql(
+        "INSERT INTO queries VALUES ('q1', 100, '{}', '{}'), ('q2', 300, '{}', '{}');
+         INSERT INTO match_graphs VALUES ('used', '{}', 50), ('unused', '{}', 70);
+         INSERT INTO matches (id, query_id, place_id, rank, explanation_json, created_at, graph_hash)
+         VALUES ('m1', 'q1', 1, 1, '{}', 100, 'used'), ('m2', 'q2', 1, 1, '{}', 300, 'used');",
+    )
+    .execute(&mut conn)
+    .await
+    .unwrap();
+    conn.close().await.unwrap();
+
+    open(tmp.path()).await.close().await;
+    let mut conn = raw(tmp.path()).await;
+    let used: Vec<(String, i64)> =
+        sqlx::query_as("SELECT content_hash, used_at FROM match_graphs ORDER BY content_hash")
+            .fetch_all(&mut conn)
+            .await
+            .unwrap();
+    assert_eq!(used, vec![("unused".into(), 70), ("used".into(), 300)]);
+    let indexes: Vec<(String,)> =
+        sqlx::query_as("SELECT name FROM sqlite_master WHERE type = 'index' AND tbl_name = 'matches' ORDER BY name")
+            .fetch_all(&mut conn)
+            .await
+            .unwrap();
+    let names: Vec<&str> = indexes.iter().map(|(n,)| n.as_str()).collect();
+    assert!(names.contains(&"matches_query_id"), "{names:?}");
+    assert!(!names.contains(&"matches_graph_hash"), "{names:?}");
+    assert!(!names.contains(&"matches_created_at"), "{names:?}");
 }
 
 #[tokio::test]
@@ -914,8 +968,73 @@ async fn match_graphs_are_kept_once_and_pruned_with_their_last_match() {
             .place_graph
             .is_some()
     );
+    // Pruning q2 too keeps the graph for the margin of its `used_at` refresh, then it goes.
     assert_eq!(store.prune_matches(created + 1).await.unwrap(), 1);
+    assert_eq!(count().await, 1);
+    assert_eq!(
+        store
+            .prune_matches(created + MATCH_GRAPH_SLACK_MS + 1_000)
+            .await
+            .unwrap(),
+        0
+    );
     assert_eq!(count().await, 0);
+}
+
+/// Passing a kept graph again moves its `used_at` (what pruning goes by) and nothing else.
+#[tokio::test]
+async fn storing_a_kept_graph_again_refreshes_when_it_was_used() {
+    let tmp = TempDir::new().unwrap();
+    let store = open(tmp.path()).await;
+    let kept = MatchGraph {
+        content_hash: "h1".into(),
+        graph_json: r#"{"nodes":[],"edges":[]}"#.into(),
+    };
+    store
+        .put_query_batch(&[], std::slice::from_ref(&kept))
+        .await
+        .unwrap();
+    let used = || async {
+        let row: (i64, i64, String) =
+            sqlx::query_as("SELECT created_at, used_at, graph_json FROM match_graphs")
+                .fetch_one(&mut raw(tmp.path()).await)
+                .await
+                .unwrap();
+        row
+    };
+    let (created, first, _) = used().await;
+    assert_eq!(first, created);
+    sqlx::query(
+        "UPDATE match_graphs SET used_at = used_at - 500000, created_at = created_at - 500000",
+    )
+    .execute(&mut raw(tmp.path()).await)
+    .await
+    .unwrap();
+    let changed = MatchGraph {
+        graph_json: r#"{"nodes":[{"id":"x"}],"edges":[]}"#.into(),
+        ..kept.clone()
+    };
+    store
+        .put_query_batch(&[], std::slice::from_ref(&changed))
+        .await
+        .unwrap();
+    let (created_again, refreshed, json) = used().await;
+    assert_eq!(created_again, created - 500_000, "created_at is kept");
+    assert!(
+        refreshed >= first,
+        "used_at moved to now: {refreshed} < {first}"
+    );
+    assert_eq!(
+        json, r#"{"nodes":[],"edges":[]}"#,
+        "the kept graph is not rewritten"
+    );
+    // Pruning right after keeps it: it was just used.
+    assert_eq!(store.prune_matches(refreshed).await.unwrap(), 0);
+    let (n,): (i64,) = sqlx::query_as("SELECT COUNT(*) FROM match_graphs")
+        .fetch_one(&mut raw(tmp.path()).await)
+        .await
+        .unwrap();
+    assert_eq!(n, 1);
 }
 
 #[tokio::test]

@@ -6,10 +6,12 @@
 //! `GET /explain` are cached too.
 //!
 //! The writer takes the queries that arrive within [`LINGER`] into one transaction, and stores a
-//! place graph only the first time a match refers to its content (it remembers which it
-//! stored; pruning, which may delete graphs, goes through it and makes it forget).
+//! place graph only the first time a match refers to its content, then again every
+//! [`GRAPH_REFRESH_MS`] while matches use it, which moves its `used_at` for pruning (it
+//! remembers when it wrote each; pruning, which may delete graphs, goes through it and makes
+//! it forget).
 
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 use std::num::NonZeroUsize;
 use std::sync::{Arc, Mutex};
 
@@ -22,7 +24,9 @@ use super::query::MatchExplanation;
 use crate::graph::SceneGraph;
 use crate::search::alpha::AlphaChoice;
 use crate::search::{PlaceMeta, ScoreBreakdown};
-use crate::store::{MatchGraph, NewMatch, NewQuery, Store, StoreError};
+use crate::store::{
+    MATCH_GRAPH_SLACK_MS, MatchGraph, NewMatch, NewQuery, Store, StoreError, now_ms,
+};
 
 /// Recent matches answered from memory (the database has them all until retention).
 const RECENT_MATCHES: usize = 20_000;
@@ -35,6 +39,9 @@ const BATCH: usize = 256;
 /// How long the writer waits for more queries to write with the first (fewer, larger
 /// transactions: a commit and the WAL pages it rewrites cost more than the rows).
 const LINGER: std::time::Duration = std::time::Duration::from_millis(50);
+/// How often a kept place graph still used by matches is written again (its `used_at`):
+/// half the margin pruning leaves, so the other half covers a slow write.
+const GRAPH_REFRESH_MS: i64 = MATCH_GRAPH_SLACK_MS / 2;
 
 /// One answered query, shared by its matches.
 #[derive(Debug)]
@@ -141,8 +148,9 @@ impl MatchLog {
 }
 
 async fn write_loop(store: Store, mut rx: mpsc::Receiver<Write>) {
-    // Content hashes of the place graphs in `match_graphs` (as far as this writer knows).
-    let mut stored: HashSet<String> = HashSet::new();
+    // Content hashes of the place graphs in `match_graphs` (as far as this writer knows),
+    // with when it last wrote each.
+    let mut stored: HashMap<String, i64> = HashMap::new();
     let mut pending: Vec<(Arc<RecentQuery>, Vec<Arc<RecentMatch>>)> = Vec::new();
     while let Some(first) = rx.recv().await {
         // Gather what comes within LINGER of the first query into one transaction.
@@ -181,23 +189,29 @@ async fn write_loop(store: Store, mut rx: mpsc::Receiver<Write>) {
 /// loses only itself).
 async fn write(
     store: &Store,
-    stored: &mut HashSet<String>,
+    stored: &mut HashMap<String, i64>,
     pending: &mut Vec<(Arc<RecentQuery>, Vec<Arc<RecentMatch>>)>,
 ) {
     if pending.is_empty() {
         return;
     }
     let mut planned: HashSet<String> = HashSet::new();
+    let now = now_ms();
+    let due = |hash: &str| {
+        stored
+            .get(hash)
+            .is_none_or(|&at| now - at >= GRAPH_REFRESH_MS)
+    };
     let rows: Vec<(NewQuery, Vec<NewMatch>, Vec<MatchGraph>)> = pending
         .drain(..)
-        .map(|(q, ms)| rows(&q, &ms, stored, &mut planned))
+        .map(|(q, ms)| rows(&q, &ms, &due, &mut planned))
         .collect();
     let all: Vec<(&NewQuery, &[NewMatch])> =
         rows.iter().map(|(q, ms, _)| (q, ms.as_slice())).collect();
     let graphs: Vec<MatchGraph> = rows.iter().flat_map(|(_, _, g)| g.clone()).collect();
     let outcome = match store.put_query_batch(&all, &graphs).await {
         Ok(()) => {
-            stored.extend(graphs.into_iter().map(|g| g.content_hash));
+            stored.extend(graphs.into_iter().map(|g| (g.content_hash, now)));
             metrics::counter!("t2g_match_writes_total", "outcome" => "ok")
                 .increment(rows.len() as u64);
             return;
@@ -206,7 +220,7 @@ async fn write(
     };
     tracing::warn!(queries = rows.len(), error = %outcome, "storing a batch of matches failed; storing them one by one");
     match store.put_query_batch(&[], &graphs).await {
-        Ok(()) => stored.extend(graphs.into_iter().map(|g| g.content_hash)),
+        Ok(()) => stored.extend(graphs.into_iter().map(|g| (g.content_hash, now))),
         Err(e) => tracing::error!(error = %e, "storing the place graphs of matches failed"),
     }
     for (query, matches, _) in &rows {
@@ -222,12 +236,13 @@ async fn write(
     }
 }
 
-/// The rows of one query, and the place graphs of its matches neither stored yet nor
-/// `planned` by another query of the batch.
+/// The rows of one query, and the place graphs of its matches that are `due` (not stored
+/// yet, or stored long enough ago to refresh their `used_at`) and not `planned` by another
+/// query of the batch.
 fn rows(
     query: &RecentQuery,
     matches: &[Arc<RecentMatch>],
-    stored: &HashSet<String>,
+    due: &impl Fn(&str) -> bool,
     planned: &mut HashSet<String>,
 ) -> (NewQuery, Vec<NewMatch>, Vec<MatchGraph>) {
     let mut graphs: Vec<MatchGraph> = Vec::new();
@@ -235,7 +250,7 @@ fn rows(
         .iter()
         .map(|m| {
             if let Some(g) = &m.graph
-                && !stored.contains(&g.content_hash)
+                && due(&g.content_hash)
                 && planned.insert(g.content_hash.clone())
             {
                 graphs.push(MatchGraph {

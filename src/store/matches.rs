@@ -13,6 +13,13 @@ use serde_json::Value;
 
 use super::{Store, StoreError, json_text, now_ms, parse_json};
 
+/// How long a kept place graph outlives the last match known to use it. Its `used_at` is
+/// refreshed only when the writer passes it again (at least every half of this while matches
+/// use it), so a match may be up to that much younger than `used_at`: pruning keeps graphs
+/// used within this margin before the cutoff, which covers the refresh and any delay of
+/// the write.
+pub const MATCH_GRAPH_SLACK_MS: i64 = 120_000;
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct NewQuery {
     pub id: String,
@@ -66,8 +73,10 @@ impl Store {
         self.put_query_batch(&[(query, matches)], &[]).await
     }
 
-    /// Stores several queries with their matches, and the place graphs they refer to
-    /// (graphs already kept are left as they are), in one transaction: all or nothing.
+    /// Stores several queries with their matches, and the place graphs they refer to, in one
+    /// transaction: all or nothing. A graph already kept is not written again; only its
+    /// `used_at` moves to now (the writer passes a kept graph again at least every
+    /// [`MATCH_GRAPH_SLACK_MS`]` / 2` while matches use it, see [`Self::prune_matches`]).
     pub async fn put_query_batch(
         &self,
         queries: &[(&NewQuery, &[NewMatch])],
@@ -226,7 +235,8 @@ impl Store {
     }
 
     /// Deletes queries created before `older_than_ms` (unix ms) with their matches, and the
-    /// place graphs no match refers to any more; returns the number of matches deleted.
+    /// place graphs no match has used since [`MATCH_GRAPH_SLACK_MS`] before that; returns
+    /// the number of matches deleted.
     pub async fn prune_matches(&self, older_than_ms: i64) -> Result<u64, StoreError> {
         let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
         let (n,): (i64,) = sqlx::query_as(
@@ -240,12 +250,12 @@ impl Store {
             .bind(older_than_ms)
             .execute(&mut *tx)
             .await?;
-        sqlx::query(
-            "DELETE FROM match_graphs WHERE NOT EXISTS \
-             (SELECT 1 FROM matches m WHERE m.graph_hash = match_graphs.content_hash)",
-        )
-        .execute(&mut *tx)
-        .await?;
+        // Not "no match refers to it": that needs an index on the matches' hashes, whose
+        // random inserts were most of the writer's I/O (migration 0003).
+        sqlx::query("DELETE FROM match_graphs WHERE used_at < ?")
+            .bind(older_than_ms.saturating_sub(MATCH_GRAPH_SLACK_MS))
+            .execute(&mut *tx)
+            .await?;
         tx.commit().await?;
         Ok(u64::try_from(n).unwrap_or(0))
     }
@@ -280,11 +290,13 @@ async fn insert_graphs(
 ) -> Result<(), StoreError> {
     for g in graphs {
         sqlx::query(
-            "INSERT OR IGNORE INTO match_graphs (content_hash, graph_json, created_at) \
-             VALUES (?, ?, ?)",
+            "INSERT INTO match_graphs (content_hash, graph_json, created_at, used_at) \
+             VALUES (?, ?, ?, ?) \
+             ON CONFLICT (content_hash) DO UPDATE SET used_at = MAX(used_at, excluded.used_at)",
         )
         .bind(&g.content_hash)
         .bind(&*g.graph_json)
+        .bind(now)
         .bind(now)
         .execute(&mut *conn)
         .await?;

@@ -35,7 +35,7 @@ pub use error::StoreError;
 pub use index::{IndexRow, PlaceViews};
 pub use jobs::{Job, JobLineError, JobStatus, NewJob};
 pub use listing::{PlaceFilter, PlacePage, PlaceSummary};
-pub use matches::{MatchGraph, NewMatch, NewQuery, StoredMatch};
+pub use matches::{MATCH_GRAPH_SLACK_MS, MatchGraph, NewMatch, NewQuery, StoredMatch};
 pub use places::{FrameKind, NewFrame, NewPlace, StoredFrame, StoredPlace, UpsertOutcome};
 
 /// The `[store]` configuration section.
