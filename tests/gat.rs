@@ -5,8 +5,8 @@ use candle_nn::{VarBuilder, VarMap};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use t2g::encode::gat::{
-    Adjacency, FnFeatures, GatConfig, GatConv, GatEncoder, GatError, HashedBagOfWords,
-    PhraseFeatures, TrainConfig, Trainer, TrainingMeta, info_nce,
+    Adjacency, FirstLayerCache, FnFeatures, GatConfig, GatConv, GatEncoder, GatError,
+    HashedBagOfWords, PhraseFeatures, TrainConfig, Trainer, TrainingMeta, info_nce,
 };
 use t2g::graph::{Edge, Node, SceneGraph};
 
@@ -668,6 +668,46 @@ fn inference_path_matches_the_training_forward() {
         }
     }
     println!("inference vs training forward: max abs diff {worst:e}");
+}
+
+// (8b) First-layer rows kept by phrase give the same embeddings bit for bit: from a cold
+// cache, a warm one, a cache too small to hold a batch, and one graph at a time.
+#[test]
+fn first_layer_cache_keeps_embeddings_bit_for_bit() {
+    let mut rng = ChaCha8Rng::seed_from_u64(33);
+    let features = dense_features(384);
+    let model = GatEncoder::new(GatConfig::default(), "dense-fake", 8).unwrap();
+    randomise_biases(&model, &mut rng);
+    let fast = model.inference().unwrap();
+    let graphs = random_graphs(&mut rng, 12);
+    let bits = |e: &[Vec<f32>]| -> Vec<Vec<u32>> {
+        e.iter()
+            .map(|v| v.iter().map(|x| x.to_bits()).collect())
+            .collect()
+    };
+    let want = bits(&fast.embed(&graphs, &features).unwrap());
+    let cache = FirstLayerCache::new(10_000);
+    for round in 0..2 {
+        let got = fast.embed_cached(&graphs, &features, &cache).unwrap();
+        assert!(bits(&got) == want, "batched, round {round}");
+    }
+    let stats = cache.stats();
+    assert!(stats.len > 0 && stats.hits > 0, "{stats:?}");
+    // One graph alone against itself alone: the last layer's attention product is candle's,
+    // whose rounding depends on the number of rows, so alone and batched may differ.
+    let tiny = FirstLayerCache::new(3);
+    for (i, g) in graphs.iter().enumerate() {
+        let alone = bits(&fast.embed(std::slice::from_ref(g), &features).unwrap());
+        for cache in [&cache, &tiny] {
+            let got = fast
+                .embed_cached(std::slice::from_ref(g), &features, cache)
+                .unwrap();
+            assert!(bits(&got) == alone, "graph {i} alone");
+        }
+    }
+    let off = FirstLayerCache::new(0);
+    assert!(bits(&fast.embed_cached(&graphs, &features, &off).unwrap()) == want);
+    assert_eq!(off.stats().len, 0);
 }
 
 // (9) The same at the default (shipped) size, and for an f64 model computed in f32.

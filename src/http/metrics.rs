@@ -58,6 +58,10 @@ pub fn refresh_gauges(service: &Arc<Service>) {
         metrics::gauge!("t2g_phrase_cache_entries").set(cache.len as f64);
         let total = (cache.hits + cache.misses).max(1) as f64;
         metrics::gauge!("t2g_phrase_cache_hit_ratio").set(cache.hits as f64 / total);
+        let rows = loaded.models.first_layer.stats();
+        metrics::gauge!("t2g_gat_row_cache_entries").set(rows.len as f64);
+        let total = (rows.hits + rows.misses).max(1) as f64;
+        metrics::gauge!("t2g_gat_row_cache_hit_ratio").set(rows.hits as f64 / total);
     }
     metrics::gauge!("t2g_ready").set(if service.is_ready() { 1.0 } else { 0.0 });
     metrics::gauge!("t2g_uptime_seconds").set(service.uptime_s());

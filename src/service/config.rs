@@ -89,6 +89,9 @@ pub struct ModelsConfig {
     pub gat_dir: PathBuf,
     /// Phrases kept in memory (each 384 floats); all are also kept in SQLite.
     pub phrase_cache_capacity: usize,
+    /// Phrases whose GAT first-layer row is kept in memory (each 1032 floats, ~4 KB): most of
+    /// a query's GAT work otherwise; 0 computes every row.
+    pub gat_row_cache_capacity: usize,
 }
 
 impl Default for ModelsConfig {
@@ -100,6 +103,7 @@ impl Default for ModelsConfig {
             encoder_sessions: 0,
             gat_dir: PathBuf::from("models/gat"),
             phrase_cache_capacity: 200_000,
+            gat_row_cache_capacity: 20_000,
         }
     }
 }

@@ -11,7 +11,9 @@ use anyhow::Context;
 use sha2::{Digest, Sha256};
 use tokio::runtime::Handle;
 
-use crate::encode::gat::{EncoderFeatures, GatEncoder, GatInference, PhraseFeatures};
+use crate::encode::gat::{
+    EncoderFeatures, FirstLayerCache, GatEncoder, GatInference, PhraseFeatures,
+};
 use crate::encode::{CachedEncoder, EncodeError, OnnxOptions, OnnxPhraseEncoder, PhraseEncoder};
 use crate::graph::SceneGraph;
 use crate::service::config::ModelsConfig;
@@ -90,6 +92,8 @@ pub struct Models {
     pub gat: GatEncoder,
     /// The GAT's inference path (folded attention, same weights and embeddings).
     pub inference: GatInference,
+    /// The GAT's first-layer rows by phrase (`models.gat_row_cache_capacity`).
+    pub first_layer: FirstLayerCache,
     /// Keys stored embeddings: the encoder id and a digest of the GAT weights.
     pub model_id: String,
 }
@@ -130,6 +134,7 @@ impl Models {
             features,
             gat,
             inference,
+            first_layer: FirstLayerCache::new(config.gat_row_cache_capacity),
             model_id,
         })
     }
@@ -142,7 +147,10 @@ impl Models {
     pub fn embed(&self, graphs: &[SceneGraph]) -> anyhow::Result<Vec<Vec<f32>>> {
         let mut out = Vec::with_capacity(graphs.len());
         for chunk in graphs.chunks(64) {
-            out.extend(self.inference.embed(chunk, &self.features)?);
+            out.extend(
+                self.inference
+                    .embed_cached(chunk, &self.features, &self.first_layer)?,
+            );
         }
         Ok(out)
     }

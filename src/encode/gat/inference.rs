@@ -30,12 +30,14 @@
 //! The snapshot does not follow later changes of the model's variables (training): take a new
 //! one after training. It computes in f32 on the CPU whatever the model's dtype and device.
 
+use std::sync::Arc;
+
 use candle_core::{DType, Device, Tensor};
 
 use super::conv::FoldedConv;
 use super::model::check_features;
 use super::packed::PackedMatrix;
-use super::{GatConfig, GatError, GraphTensors, PhraseFeatures, Result};
+use super::{FirstLayerCache, GatConfig, GatError, GraphTensors, PhraseFeatures, Result};
 use crate::graph::SceneGraph;
 
 /// A read-only, inference-only form of a [`super::GatEncoder`] (see the module docs); made by
@@ -175,9 +177,88 @@ impl GatInference {
         self.forward(&self.tensors(graphs, features)?)
     }
 
+    /// [`Self::embed`] with the first layer's rows taken from `cache` where it has them (and
+    /// kept there where it had not): the same embeddings, bit for bit (see
+    /// [`FirstLayerCache`]).
+    pub fn embed_cached<F: PhraseFeatures + ?Sized>(
+        &self,
+        graphs: &[SceneGraph],
+        features: &F,
+        cache: &FirstLayerCache,
+    ) -> Result<Vec<Vec<f32>>> {
+        if graphs.is_empty() {
+            return Ok(Vec::new());
+        }
+        let batch = self.tensors(graphs, features)?;
+        let Some(layer) = self.hidden.first() else {
+            return self.forward(&batch);
+        };
+        if !cache.is_enabled() || !PackedMatrix::rows_independent() {
+            return self.forward(&batch);
+        }
+        // Nodes in the order `GraphTensors` packs them.
+        let phrases: Vec<String> = graphs
+            .iter()
+            .flat_map(|g| g.nodes.iter().map(|n| n.phrase()))
+            .collect();
+        let n = batch.num_nodes();
+        if phrases.len() != n {
+            return Err(GatError::InvalidInput(format!(
+                "{} node phrases for {n} packed nodes",
+                phrases.len()
+            )));
+        }
+        let width = layer.weight.n();
+        let refs: Vec<&str> = phrases.iter().map(String::as_str).collect();
+        let held = cache.get(&refs);
+        let mut first = vec![0f32; n * width];
+        // Each missing phrase once, in order of first appearance.
+        let mut missing: Vec<usize> = Vec::new();
+        let mut seen: std::collections::HashMap<&str, usize> = std::collections::HashMap::new();
+        let mut computed_at = vec![usize::MAX; n];
+        for (j, row) in held.iter().enumerate() {
+            match row {
+                Some(row) => first[j * width..(j + 1) * width].copy_from_slice(row),
+                None => {
+                    computed_at[j] = *seen.entry(refs[j]).or_insert_with(|| {
+                        missing.push(j);
+                        missing.len() - 1
+                    });
+                }
+            }
+        }
+        if !missing.is_empty() {
+            let x = f32_values(&batch.node_features)?;
+            let in_dim = x.len() / n;
+            let mut rows = Vec::with_capacity(missing.len() * in_dim);
+            for &j in &missing {
+                rows.extend_from_slice(&x[j * in_dim..(j + 1) * in_dim]);
+            }
+            let computed = layer.weight.matmul(&rows, missing.len())?;
+            for (j, &at) in computed_at.iter().enumerate() {
+                if at != usize::MAX {
+                    first[j * width..(j + 1) * width]
+                        .copy_from_slice(&computed[at * width..(at + 1) * width]);
+                }
+            }
+            cache.put(missing.iter().enumerate().map(|(at, &j)| {
+                (
+                    phrases[j].clone(),
+                    Arc::from(&computed[at * width..(at + 1) * width]),
+                )
+            }));
+        }
+        self.forward_from(&batch, Some(first))
+    }
+
     /// Graph embeddings of a packed batch (`[num_graphs][out_dim]`), equal to
     /// [`super::GatEncoder::forward`] up to f32 rounding.
     pub fn forward(&self, batch: &GraphTensors) -> Result<Vec<Vec<f32>>> {
+        self.forward_from(batch, None)
+    }
+
+    /// [`Self::forward`] with the first layer's product given (`[N, H·C + 2H]`), if it is.
+    fn forward_from(&self, batch: &GraphTensors, first: Option<Vec<f32>>) -> Result<Vec<Vec<f32>>> {
         batch.check(self.config.in_dim, self.config.edge_dim)?;
         let graphs = batch.num_graphs;
         let n = batch.num_nodes();
@@ -188,9 +269,18 @@ impl GatInference {
         let messages = Messages::new(batch);
         let edge_logits = self.edge_logits(batch, &messages)?;
 
-        let mut x = f32_values(&batch.node_features)?;
+        let mut first = first;
+        let mut x = if first.is_some() {
+            Vec::new()
+        } else {
+            f32_values(&batch.node_features)?
+        };
         for (l, layer) in self.hidden.iter().enumerate() {
-            x = self.hidden_layer(l, layer, &x, &messages, &edge_logits)?;
+            let y = match first.take() {
+                Some(y) => y,
+                None => layer.weight.matmul(&x, n)?,
+            };
+            x = self.hidden_layer(l, layer, &y, &messages, &edge_logits)?;
         }
         let pooled = self.last_layer_pooled(&x, batch, &messages, &edge_logits)?;
 
@@ -285,20 +375,27 @@ impl GatInference {
         alpha
     }
 
-    /// A concatenating hidden layer followed by ELU: `[N, in] → [N, H·C]` (row-major).
+    /// A concatenating hidden layer followed by ELU, from its input's product `y` with
+    /// `layer.weight` (`[N, H·C + 2H]`): `[N, H·C]` (row-major).
     fn hidden_layer(
         &self,
         l: usize,
         layer: &HiddenLayer,
-        x: &[f32],
+        y: &[f32],
         messages: &Messages,
         edge_logits: &[f32],
     ) -> Result<Vec<f32>> {
         let (h, c) = (self.heads, layer.hidden);
         let hc = h * c;
         let stride = hc + 2 * h;
-        let y = layer.weight.matmul(x, messages.nodes)?;
-        let alpha = self.attention(l, &y, stride, hc, messages, edge_logits);
+        if y.len() != messages.nodes * stride {
+            return Err(GatError::InvalidInput(format!(
+                "layer {l}: {} values for a [{}, {stride}] product",
+                y.len(),
+                messages.nodes
+            )));
+        }
+        let alpha = self.attention(l, y, stride, hc, messages, edge_logits);
         let n = messages.nodes;
         let mut out = vec![0f32; n * hc];
         for (m, (&s, &t)) in messages.src.iter().zip(&messages.dst).enumerate() {

@@ -47,6 +47,7 @@ mod loss;
 mod model;
 mod packed;
 pub mod pairs;
+mod row_cache;
 mod train;
 
 pub use batch::GraphTensors;
@@ -57,6 +58,7 @@ pub use features::{EncoderFeatures, FnFeatures, HashedBagOfWords, PhraseFeatures
 pub use inference::GatInference;
 pub use loss::info_nce;
 pub use model::{CheckpointConfig, GatEncoder, TrainingMeta};
+pub use row_cache::FirstLayerCache;
 pub use train::{TrainConfig, Trainer, cosine_lr};
 
 /// Result type of the GAT encoder.

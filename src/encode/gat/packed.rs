@@ -70,6 +70,21 @@ impl PackedMatrix {
         self.n
     }
 
+    /// Whether each output row depends on its own input row alone, bit for bit (the AVX2
+    /// and FMA kernels); candle's products, taken otherwise, may sum in an order that
+    /// depends on the number of rows.
+    pub fn rows_independent() -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            false
+        }
+    }
+
     /// `a · self` for `a` `[m, k]` row-major: `[m, n]` row-major.
     pub fn matmul(&self, a: &[f32], m: usize) -> Result<Vec<f32>> {
         if a.len() != m * self.k {
