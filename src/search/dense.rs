@@ -85,6 +85,82 @@ fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
     lanes::<f32, 32>(a, b)
 }
 
+/// `dot(q, p)` for every `p` of `ps`, appended to `out`, with the same bits as [`dot`]:
+/// with AVX2 three at a time, so that each chunk of `q` is loaded once for three products
+/// (one product is bound by its two loads per multiply-add, not by arithmetic).
+pub fn dot_each(q: &[f32], ps: &[&[f32]], out: &mut Vec<f32>) {
+    out.reserve(ps.len());
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        let mut triples = ps.chunks_exact(3);
+        for t in &mut triples {
+            if t.iter().all(|p| p.len() == q.len()) {
+                // SAFETY: the CPU supports AVX2 (checked above); the three are as long as `q`.
+                out.extend(unsafe { avx2::dot3(q, [t[0], t[1], t[2]]) });
+            } else {
+                out.extend(t.iter().map(|p| dot(q, p)));
+            }
+        }
+        out.extend(triples.remainder().iter().map(|p| dot(q, p)));
+        return;
+    }
+    out.extend(ps.iter().map(|p| dot_lanes(q, p)));
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::{
+        __m256, _mm_add_ps, _mm_add_ss, _mm_cvtss_f32, _mm_movehl_ps, _mm_shuffle_ps,
+        _mm256_add_ps, _mm256_castps256_ps128, _mm256_extractf128_ps, _mm256_loadu_ps,
+        _mm256_mul_ps, _mm256_setzero_ps,
+    };
+
+    /// [`super::lanes`] with 32 f32 lanes, for `q` against three vectors of its length:
+    /// lane `8r + i` of a product lives in lane `i` of register `r`, the products and sums
+    /// are the same IEEE operations in the same order (no fused multiply-add), and the
+    /// pairwise reduction adds the same lanes, so the bits are those of [`super::dot`].
+    ///
+    /// # Safety
+    /// The CPU must support AVX2; each of `p` must be as long as `q`.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn dot3(q: &[f32], p: [&[f32]; 3]) -> [f32; 3] {
+        const L: usize = 32;
+        let n = q.len();
+        debug_assert!(p.iter().all(|p| p.len() == n));
+        let chunks = n / L;
+        let mut acc: [[__m256; 4]; 3] = [[_mm256_setzero_ps(); 4]; 3];
+        let qp = q.as_ptr();
+        let pp = [p[0].as_ptr(), p[1].as_ptr(), p[2].as_ptr()];
+        for c in 0..chunks {
+            for r in 0..4 {
+                let at = c * L + r * 8;
+                // SAFETY: at + 8 ≤ chunks · 32 ≤ n, the length of `q` and of each `p`.
+                unsafe {
+                    let x = _mm256_loadu_ps(qp.add(at));
+                    for (acc, p) in acc.iter_mut().zip(pp) {
+                        acc[r] =
+                            _mm256_add_ps(acc[r], _mm256_mul_ps(x, _mm256_loadu_ps(p.add(at))));
+                    }
+                }
+            }
+        }
+        let mut out = [0f32; 3];
+        for ((acc, p), sum) in acc.iter().zip(p).zip(&mut out) {
+            // Widths 16 and 8: registers pairwise; 4, 2, 1: inside the one left.
+            let a = _mm256_add_ps(_mm256_add_ps(acc[0], acc[2]), _mm256_add_ps(acc[1], acc[3]));
+            let four = _mm_add_ps(_mm256_castps256_ps128(a), _mm256_extractf128_ps(a, 1));
+            let two = _mm_add_ps(four, _mm_movehl_ps(four, four));
+            let one = _mm_add_ss(two, _mm_shuffle_ps(two, two, 1));
+            let mut s = _mm_cvtss_f32(one);
+            for (x, y) in q[chunks * L..].iter().zip(&p[chunks * L..]) {
+                s += x * y;
+            }
+            *sum = s;
+        }
+        out
+    }
+}
+
 /// What a lane-wise dot product accumulates in.
 trait Accumulator: Copy + Default + std::ops::AddAssign {
     fn product(x: f32, y: f32) -> Self;
@@ -312,6 +388,36 @@ mod tests {
             let got = dot_wide(&a, &b);
             assert!((got - wide).abs() < 1e-12 * (1.0 + wide.abs()), "{n}");
             assert_eq!(got.to_bits(), dot_wide_lanes(&a, &b).to_bits(), "{n}");
+        }
+    }
+
+    #[test]
+    fn dot_each_gives_the_bits_of_dot() {
+        for n in [0usize, 1, 31, 32, 33, 384, 1000] {
+            let q: Vec<f32> = (0..n).map(|i| (i as f32 * 0.29).sin()).collect();
+            // Seven vectors: two full triples and one left over; one of another length.
+            let ps: Vec<Vec<f32>> = (0..7)
+                .map(|j| {
+                    let len = if j == 4 { n / 2 } else { n };
+                    (0..len)
+                        .map(|i| ((i * (j + 3)) as f32 * 0.13).cos())
+                        .collect()
+                })
+                .collect();
+            let refs: Vec<&[f32]> = ps.iter().map(Vec::as_slice).collect();
+            let mut got = vec![9.0];
+            dot_each(&q, &refs, &mut got);
+            let want: Vec<u32> = std::iter::once(9.0f32)
+                .chain(refs.iter().map(|p| dot(&q, p)))
+                .map(f32::to_bits)
+                .collect();
+            assert_eq!(
+                got.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                want,
+                "{n}"
+            );
+            let portable: Vec<u32> = refs.iter().map(|p| dot_lanes(&q, p).to_bits()).collect();
+            assert_eq!(portable, want[1..], "{n}");
         }
     }
 }

@@ -24,7 +24,7 @@ use super::matches::{RecentMatch, RecentQuery};
 use super::query::MatchExplanation;
 use crate::graph::{Node, SceneGraph};
 use crate::search::alpha::AlphaChoice;
-use crate::search::dense::dot;
+use crate::search::dense::{dot, dot_each};
 use crate::search::{ExplainOptions, Hit, PlaceMeta, ScoreBreakdown, explain};
 use crate::store::Store;
 
@@ -480,18 +480,21 @@ pub fn top_correspondences(
     if rows == 0 || cols == 0 {
         return Vec::new();
     }
-    let sim: Vec<f64> = query
-        .iter()
-        .flat_map(|q| {
-            place.iter().map(move |p| {
-                if q.is_empty() || p.is_empty() {
-                    0.0
-                } else {
-                    f64::from(dot(q, p))
-                }
-            })
-        })
-        .collect();
+    // A query node's similarities to every place node at once (`dot_each`: the bits of
+    // `dot`, three at a time); an empty vector is similar to nothing.
+    let mut row = Vec::with_capacity(cols);
+    let mut sim: Vec<f64> = Vec::with_capacity(rows * cols);
+    for q in query {
+        row.clear();
+        dot_each(q, place, &mut row);
+        sim.extend(row.iter().zip(place).map(|(&s, p)| {
+            if q.is_empty() || p.is_empty() {
+                0.0
+            } else {
+                f64::from(s)
+            }
+        }));
+    }
     let at = |i: usize, j: usize| sim[i * cols + j];
     let pairs = crate::search::explain::assign_by(rows, cols, at);
     let mut found: Vec<(usize, usize, f64)> = pairs
