@@ -266,14 +266,14 @@ async fn explanations_on_demand_agree_with_candidates_and_stay_as_of_query_time(
         .put_query_matches(
             &t2g::store::NewQuery {
                 id: "legacy-query".into(),
-                request_json: json!({"text": "old"}),
-                query_graph: legacy["query_graph"].clone(),
+                request_json: json!({"text": "old"}).into(),
+                query_graph: legacy["query_graph"].clone().into(),
             },
             &[t2g::store::NewMatch {
                 id: "legacy-match".into(),
                 place_id: legacy["place"]["id"].as_i64().unwrap(),
                 rank: 1,
-                explanation: row,
+                explanation: row.into(),
                 graph_hash: None,
             }],
         )

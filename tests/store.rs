@@ -835,22 +835,22 @@ async fn matches_are_stored_explained_and_pruned() {
         .unwrap();
     let query = NewQuery {
         id: "q1".into(),
-        request_json: json!({"text": "a church"}),
-        query_graph: graph(2, "church"),
+        request_json: json!({"text": "a church"}).into(),
+        query_graph: graph(2, "church").into(),
     };
     let matches = vec![
         NewMatch {
             id: "m1".into(),
             place_id: p.id,
             rank: 1,
-            explanation: json!({"score": 0.9, "matched": ["church"]}),
+            explanation: json!({"score": 0.9, "matched": ["church"]}).into(),
             graph_hash: None,
         },
         NewMatch {
             id: "m2".into(),
             place_id: 999,
             rank: 2,
-            explanation: json!({"score": 0.1}),
+            explanation: json!({"score": 0.1}).into(),
             graph_hash: None,
         },
     ];
@@ -916,14 +916,14 @@ async fn match_graphs_are_kept_once_and_pruned_with_their_last_match() {
     };
     let query = |id: &str| NewQuery {
         id: id.into(),
-        request_json: json!({"text": "a church"}),
-        query_graph: graph(2, "church"),
+        request_json: json!({"text": "a church"}).into(),
+        query_graph: graph(2, "church").into(),
     };
     let matched = |id: &str| NewMatch {
         id: id.into(),
         place_id: p.id,
         rank: 1,
-        explanation: json!({"score": 0.5}),
+        explanation: json!({"score": 0.5}).into(),
         graph_hash: Some(hash.clone()),
     };
     let (q1, q2) = (query("q1"), query("q2"));

@@ -167,6 +167,15 @@ pub struct MatchSeed {
     pub encoder: String,
 }
 
+/// [`MatchSeed`] borrowed, for writing it: the same JSON (names and order of the fields).
+#[derive(Serialize)]
+pub struct MatchSeedRef<'a> {
+    pub place: &'a PlaceMeta,
+    pub alpha: &'a AlphaChoice,
+    pub score: ScoreBreakdown,
+    pub encoder: &'a str,
+}
+
 /// The ranked candidates of one query, and what is kept to explain them.
 pub struct Ranked {
     pub candidates: Vec<CandidateOut>,
@@ -593,6 +602,45 @@ mod tests {
             checked += usize::from(!expected.is_empty());
         }
         assert!(checked > 20, "too few pairs had correspondences: {checked}");
+    }
+
+    /// The writer's borrowed seed reads back as the seed.
+    #[test]
+    fn a_borrowed_seed_is_the_json_of_the_seed() {
+        let place = PlaceMeta {
+            id: 7,
+            key: "k".into(),
+            traversal: "t".into(),
+            location: crate::traversal::Location {
+                lat: 1.5,
+                lon: -2.0,
+            },
+        };
+        let alpha = AlphaChoice {
+            strategy: "constant".into(),
+            alpha: 0.9,
+            reason: "r".into(),
+        };
+        let score = ScoreBreakdown::new(0.25, 0.5, 0.9).unwrap();
+        let written = serde_json::to_value(MatchSeedRef {
+            place: &place,
+            alpha: &alpha,
+            score,
+            encoder: "enc",
+        })
+        .unwrap();
+        let owned = MatchSeed {
+            place: place.clone(),
+            alpha: alpha.clone(),
+            score,
+            encoder: "enc".into(),
+        };
+        assert_eq!(written, serde_json::to_value(&owned).unwrap());
+        let back: MatchSeed = serde_json::from_value(written).unwrap();
+        assert_eq!(
+            (back.place.id, back.alpha, back.encoder),
+            (7, alpha, "enc".to_owned())
+        );
     }
 
     #[test]

@@ -16,16 +16,15 @@ use std::num::NonZeroUsize;
 use std::sync::{Arc, Mutex};
 
 use lru::LruCache;
-use serde_json::Value;
 use tokio::sync::{mpsc, oneshot};
 
-use super::explained::{MatchSeed, PlaceGraph};
+use super::explained::{MatchSeedRef, PlaceGraph};
 use super::query::MatchExplanation;
 use crate::graph::SceneGraph;
 use crate::search::alpha::AlphaChoice;
 use crate::search::{PlaceMeta, ScoreBreakdown};
 use crate::store::{
-    MATCH_GRAPH_SLACK_MS, MatchGraph, NewMatch, NewQuery, Store, StoreError, now_ms,
+    JsonText, MATCH_GRAPH_SLACK_MS, MatchGraph, NewMatch, NewQuery, Store, StoreError, now_ms,
 };
 
 /// Recent matches answered from memory (the database has them all until retention).
@@ -50,7 +49,7 @@ pub struct RecentQuery {
     pub graph: SceneGraph,
     pub alpha: AlphaChoice,
     /// The request as stored (images replaced by their size).
-    pub request: Value,
+    pub request: JsonText,
     /// The phrase encoder of the node similarities.
     pub encoder: String,
 }
@@ -258,17 +257,17 @@ fn rows(
                     graph_json: g.json.clone(),
                 });
             }
-            let seed = MatchSeed {
-                place: m.place.clone(),
-                alpha: query.alpha.clone(),
+            let seed = MatchSeedRef {
+                place: &m.place,
+                alpha: &query.alpha,
                 score: m.score,
-                encoder: query.encoder.clone(),
+                encoder: &query.encoder,
             };
             NewMatch {
                 id: m.match_id.clone(),
                 place_id: m.place.id,
                 rank: i64::try_from(m.rank).unwrap_or(i64::MAX),
-                explanation: serde_json::to_value(&seed).unwrap_or_default(),
+                explanation: JsonText::of(&seed),
                 graph_hash: m.graph.as_ref().map(|g| g.content_hash.clone()),
             }
         })
@@ -276,7 +275,7 @@ fn rows(
     let query_row = NewQuery {
         id: query.id.clone(),
         request_json: query.request.clone(),
-        query_graph: serde_json::to_value(&query.graph).unwrap_or_default(),
+        query_graph: JsonText::of(&query.graph),
     };
     (query_row, new_matches, graphs)
 }

@@ -131,7 +131,7 @@ impl Service {
                 .to_string(),
             graph: query_graph.clone(),
             alpha: choice.clone(),
-            request: serde_json::to_value(redacted(&input)).unwrap_or_default(),
+            request: crate::store::JsonText::of(&redacted(&input)),
             encoder: self.loaded()?.models.encoder_id().to_owned(),
         });
         let for_cpu = query.clone();

@@ -11,7 +11,7 @@ use std::sync::Arc;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use super::{Store, StoreError, json_text, now_ms, parse_json};
+use super::{JsonText, Store, StoreError, now_ms, parse_json};
 
 /// How long a kept place graph outlives the last match known to use it. Its `used_at` is
 /// refreshed only when the writer passes it again (at least every half of this while matches
@@ -20,22 +20,21 @@ use super::{Store, StoreError, json_text, now_ms, parse_json};
 /// the write.
 pub const MATCH_GRAPH_SLACK_MS: i64 = 120_000;
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct NewQuery {
     pub id: String,
-    pub request_json: Value,
-    pub query_graph: Value,
+    pub request_json: JsonText,
+    pub query_graph: JsonText,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct NewMatch {
     pub id: String,
     pub place_id: i64,
     /// 1-based rank in the query's result list.
     pub rank: i64,
-    pub explanation: Value,
+    pub explanation: JsonText,
     /// Content hash of the place at query time; its graph is a [`MatchGraph`].
-    #[serde(default)]
     pub graph_hash: Option<String>,
 }
 
@@ -111,8 +110,8 @@ impl Store {
             insert.push_values(chunk, |mut row, query| {
                 row.push_bind(&query.id)
                     .push_bind(now)
-                    .push_bind(json_text(&query.request_json))
-                    .push_bind(json_text(&query.query_graph));
+                    .push_bind(query.request_json.as_str())
+                    .push_bind(query.query_graph.as_str());
             });
             insert.build().execute(&mut *tx).await?;
         }
@@ -130,7 +129,7 @@ impl Store {
                     .push_bind(*query_id)
                     .push_bind(m.place_id)
                     .push_bind(m.rank)
-                    .push_bind(json_text(&m.explanation))
+                    .push_bind(m.explanation.as_str())
                     .push_bind(&m.graph_hash)
                     .push_bind(now);
             });
@@ -156,8 +155,8 @@ impl Store {
             )
             .bind(&query.id)
             .bind(now)
-            .bind(json_text(&query.request_json))
-            .bind(json_text(&query.query_graph))
+            .bind(query.request_json.as_str())
+            .bind(query.query_graph.as_str())
             .execute(&mut *tx)
             .await
             .map_err(|e| StoreError::conflict_or(e, || format!("query {}", query.id)))?;
@@ -170,7 +169,7 @@ impl Store {
                 .bind(&query.id)
                 .bind(m.place_id)
                 .bind(m.rank)
-                .bind(json_text(&m.explanation))
+                .bind(m.explanation.as_str())
                 .bind(&m.graph_hash)
                 .bind(now)
                 .execute(&mut *tx)
