@@ -592,7 +592,6 @@ impl Engine {
             groups = sparse.len();
             // Every group's bound from the sketch's bound on its leader's cosine; then best
             // bound first, so the first group that cannot reach the k-th score ends the scan.
-            // A heap, not a sort: the scan usually ends after a few dozen of thousands.
             let mut order = Vec::with_capacity(sparse.len());
             for (g, &s) in sparse.iter().enumerate() {
                 let rest = s + geo_max + slack;
@@ -605,10 +604,10 @@ impl Engine {
                     order.push(GroupBound(bound, g as u32));
                 }
             }
-            let mut order = BinaryHeap::from(order);
-            while let Some(GroupBound(bound, g)) = order.pop() {
+            // Opens group `g` if its bound still reaches the k-th score; false ends the scan.
+            let mut open = |GroupBound(bound, g): GroupBound| -> Result<bool, EngineError> {
                 if !top.admits(bound) {
-                    break;
+                    return Ok(false);
                 }
                 let g = g as usize;
                 let rest = sparse[g] + geo_max + slack;
@@ -626,6 +625,32 @@ impl Engine {
                     let cos = self.dense.cosine(&query.embedding, slot);
                     if top.admits(semantic * cos + rest) {
                         consider(slot, cos, &mut top)?;
+                    }
+                }
+                Ok(true)
+            };
+            // The scan usually ends within a few dozen groups of thousands: the best
+            // SCAN_HEAD are selected and sorted (linear, and cheaper than building a heap of
+            // all), and only a scan that gets past them takes the rest from a heap. Both
+            // orders are the bounds' total order, so the groups open in the same sequence.
+            let head = order.len().min(SCAN_HEAD);
+            if order.len() > head {
+                order.select_nth_unstable_by(head - 1, |a, b| b.cmp(a));
+            }
+            let rest = order.split_off(head);
+            order.sort_unstable_by(|a, b| b.cmp(a));
+            let mut ended = false;
+            for group in order {
+                if !open(group)? {
+                    ended = true;
+                    break;
+                }
+            }
+            if !ended {
+                let mut rest = BinaryHeap::from(rest);
+                while let Some(group) = rest.pop() {
+                    if !open(group)? {
+                        break;
                     }
                 }
             }
@@ -730,6 +755,9 @@ impl Maxima {
             + self.structural.bytes()
     }
 }
+
+/// Groups of the fast scan taken in order before the rest goes on a heap.
+const SCAN_HEAD: usize = 64;
 
 /// A group's bound on its members' scores, ordered by the bound.
 struct GroupBound(f64, u32);
