@@ -671,7 +671,8 @@ fn inference_path_matches_the_training_forward() {
 }
 
 // (8b) First-layer rows kept by phrase give the same embeddings bit for bit: from a cold
-// cache, a warm one, a cache too small to hold a batch, and one graph at a time.
+// cache, a warm one, a cache too small to hold a batch, and one graph at a time; and a graph
+// embeds to the same bits alone as in a batch.
 #[test]
 fn first_layer_cache_keeps_embeddings_bit_for_bit() {
     let mut rng = ChaCha8Rng::seed_from_u64(33);
@@ -693,11 +694,18 @@ fn first_layer_cache_keeps_embeddings_bit_for_bit() {
     }
     let stats = cache.stats();
     assert!(stats.len > 0 && stats.hits > 0, "{stats:?}");
-    // One graph alone against itself alone: the last layer's attention product is candle's,
-    // whose rounding depends on the number of rows, so alone and batched may differ.
+    // Every product is row by row with AVX2 and FMA (packed kernels), so a graph embeds to
+    // the same bits alone as in a batch; without them candle's products may round otherwise.
+    #[cfg(target_arch = "x86_64")]
+    let row_by_row = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
+    #[cfg(not(target_arch = "x86_64"))]
+    let row_by_row = false;
     let tiny = FirstLayerCache::new(3);
     for (i, g) in graphs.iter().enumerate() {
         let alone = bits(&fast.embed(std::slice::from_ref(g), &features).unwrap());
+        if row_by_row {
+            assert!(alone[0] == want[i], "graph {i}: alone and batched differ");
+        }
         for cache in [&cache, &tiny] {
             let got = fast
                 .embed_cached(std::slice::from_ref(g), &features, cache)

@@ -66,10 +66,10 @@ struct HiddenLayer {
 }
 
 struct LastLayer {
-    /// `[in, 2H]`: folded source and target attention columns. Left to candle: for a few
-    /// rows its matmul sums this narrow product in another order than a packed one would
-    /// (see [`super::packed`]).
-    att_node: Tensor,
+    /// `[in, 2H]`: folded source and target attention columns. Packed like the others, so
+    /// that every product of the path is row by row and a graph embeds to the same bits alone
+    /// or in any batch (candle's product, used before, summed a few rows in another order).
+    att_node: PackedMatrix,
     /// `[in, C]` per head: head `h`'s columns of `lin.weight`.
     lin_heads: Vec<PackedMatrix>,
     bias: Vec<f32>,
@@ -124,7 +124,7 @@ impl GatInference {
             encoder_id,
             hidden,
             last: LastLayer {
-                att_node: last.att_node,
+                att_node: PackedMatrix::new(&last.att_node)?,
                 lin_heads,
                 bias: last.bias,
                 hidden: last.hidden,
@@ -434,10 +434,7 @@ impl GatInference {
         let layer = self.config.layers - 1;
         let n = messages.nodes;
         let in_dim = x.len() / n;
-        let node_logits = Tensor::from_slice(x, (n, in_dim), &Device::Cpu)?
-            .matmul(&last.att_node)?
-            .flatten_all()?
-            .to_vec1::<f32>()?;
+        let node_logits = last.att_node.matmul(x, n)?;
         let alpha = self.attention(layer, &node_logits, 2 * h, 0, messages, edge_logits);
         let mut beta = vec![0f32; n * h];
         for (row, &s) in alpha.chunks_exact(h).zip(&messages.src) {

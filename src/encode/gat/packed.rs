@@ -13,7 +13,9 @@
 //! do exactly that, so embeddings do not move by a rounding step. Without AVX2 and FMA (where
 //! `gemm` takes other paths) products go through candle as before. The one product of the
 //! inference path that `gemm` computes in another order for small `m` (`[N, 1024] × [1024, 8]`,
-//! the last layer's attention columns) is not packed.
+//! the last layer's attention columns) is packed too, so its bits differ from candle's by
+//! rounding, but every product is now row by row: a graph embeds to the same bits alone or
+//! in any batch.
 
 use candle_core::{DType, Device, Tensor};
 
