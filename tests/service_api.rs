@@ -23,6 +23,114 @@ async fn imported_app(dir: &std::path::Path) -> TestApp {
     app
 }
 
+/// Query graphs waiting together are embedded in one forward, each to the bits it gets alone;
+/// and queries sent all at once (so that they wait together) answer as they do one by one.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn queries_embedded_together_answer_as_alone() {
+    use t2g::service::embed_queue::EmbedQueue;
+    let dir = tempfile::tempdir().expect("tmp");
+    let app = imported_app(dir.path()).await;
+    let texts: Vec<String> = small_places()
+        .iter()
+        .map(|p| {
+            p["frames"][0]["description"]
+                .as_str()
+                .expect("text")
+                .to_owned()
+        })
+        .collect();
+    let builder = &app.service.builder;
+    let graphs: Vec<t2g::graph::SceneGraph> = texts
+        .iter()
+        .take(3)
+        .map(|t| builder.parse_description(0, t).expect("graph"))
+        .collect();
+    let service = app.service.clone();
+    let (alone, together, stats) = tokio::task::spawn_blocking(move || {
+        let models = &service.loaded().expect("loaded").models;
+        let alone: Vec<Vec<f32>> = graphs
+            .iter()
+            .map(|g| {
+                models
+                    .embed(std::slice::from_ref(g))
+                    .expect("embed")
+                    .remove(0)
+            })
+            .collect();
+        let queue = EmbedQueue::default();
+        let tickets: Vec<_> = graphs.iter().map(|g| queue.submit(g.clone())).collect();
+        // The first ticket runs the queue: one forward for all three.
+        let together: Vec<Vec<f32>> = tickets
+            .into_iter()
+            .map(|t| t.embedding(&queue, models).expect("embedding"))
+            .collect();
+        (alone, together, queue.stats())
+    })
+    .await
+    .expect("blocking");
+    assert_eq!((stats.batches, stats.graphs), (1, 3));
+    let bits = |v: &[Vec<f32>]| -> Vec<Vec<u32>> {
+        v.iter()
+            .map(|e| e.iter().map(|x| x.to_bits()).collect())
+            .collect()
+    };
+    assert!(bits(&alone) == bits(&together), "batched embeddings differ");
+
+    let ask = |text: &str| json!({"text": text, "k": 5});
+    let mut one_by_one = Vec::new();
+    for t in &texts {
+        let (status, out) = app.post_json("/queries", &ask(t)).await;
+        assert_eq!(status, 200, "{out}");
+        one_by_one.push(out);
+    }
+    let ranked = |out: &Value| -> Vec<(i64, u64)> {
+        out["candidates"]
+            .as_array()
+            .expect("candidates")
+            .iter()
+            .map(|c| {
+                let score = c["score"].as_f64().expect("score");
+                (c["place_id"].as_i64().expect("id"), score.to_bits())
+            })
+            .collect()
+    };
+    let before = app.service.embed_queue.stats();
+    let mut all = tokio::task::JoinSet::new();
+    for round in 0..3 {
+        for (i, t) in texts.iter().enumerate() {
+            let client = reqwest::Client::new();
+            let url = app.url("/queries");
+            let body = ask(t);
+            all.spawn(async move {
+                let out: Value = client
+                    .post(url)
+                    .json(&body)
+                    .send()
+                    .await
+                    .expect("send")
+                    .json()
+                    .await
+                    .expect("json");
+                (round, i, out)
+            });
+        }
+    }
+    while let Some(done) = all.join_next().await {
+        let (round, i, out) = done.expect("task");
+        assert_eq!(
+            ranked(&out),
+            ranked(&one_by_one[i]),
+            "query {i} of round {round}: {out}"
+        );
+    }
+    let after = app.service.embed_queue.stats();
+    assert_eq!(after.graphs - before.graphs, 3 * texts.len() as u64);
+    println!(
+        "30 concurrent queries embedded in {} forwards",
+        after.batches - before.batches
+    );
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn import_query_explain_and_reimport() {
     let dir = tempfile::tempdir().expect("tmp");

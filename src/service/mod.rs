@@ -7,6 +7,7 @@
 
 pub mod api;
 pub mod config;
+pub mod embed_queue;
 pub mod error;
 pub mod explained;
 pub mod frames;
@@ -50,6 +51,8 @@ pub struct Service {
     pub cpu: Semaphore,
     pub imports: imports::ImportRunner,
     pub matches: matches::MatchLog,
+    /// Query graphs waiting for their embedding, computed together.
+    pub embed_queue: embed_queue::EmbedQueue,
     /// Place graphs of recent results, parsed.
     pub place_graphs: explained::PlaceGraphCache,
     loaded: OnceLock<Loaded>,
@@ -97,6 +100,7 @@ impl Service {
             cpu: Semaphore::new(workers),
             imports: imports::ImportRunner::default(),
             matches,
+            embed_queue: embed_queue::EmbedQueue::default(),
             place_graphs: explained::PlaceGraphCache::default(),
             loaded: OnceLock::new(),
             load_error: OnceLock::new(),

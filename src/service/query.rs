@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use super::Service;
 use super::api::{FrameIn, QueryIn, QueryOut, Timings};
+use super::embed_queue::Ticket;
 use super::error::ServiceError;
 use super::frames::FrameTimings;
 use super::matches::RecentQuery;
@@ -135,11 +136,15 @@ impl Service {
             encoder: self.loaded()?.models.encoder_id().to_owned(),
         });
         let for_cpu = query.clone();
+        // Left before waiting for a worker, so that whichever worker comes first embeds it
+        // with the others waiting (`embed_queue`).
+        let ticket = self.embed_queue.submit(query.graph.clone());
         // Embedding, search and the candidates' matched nodes in one trip to the CPU pool;
         // full explanations are computed when asked for (`GET /explain`).
         let (scored, ranked) = self
             .cpu(move |s| {
                 let mut scored = s.score(
+                    ticket,
                     &for_cpu.graph,
                     &views,
                     for_cpu.alpha.alpha,
@@ -181,9 +186,12 @@ impl Service {
         })
     }
 
-    /// Embeds the query graph and ranks the index (runs on the CPU pool).
+    /// Embeds the query graph (its `ticket` in the embedding queue) and ranks the index
+    /// (runs on the CPU pool).
+    #[allow(clippy::too_many_arguments)]
     fn score(
         &self,
+        ticket: Ticket,
         graph: &SceneGraph,
         views: &[SceneGraph],
         alpha: f64,
@@ -193,12 +201,9 @@ impl Service {
     ) -> Result<Scored, ServiceError> {
         let loaded = self.loaded()?;
         let started = Instant::now();
-        let embedding = loaded
-            .models
-            .embed(std::slice::from_ref(graph))
-            .map_err(|e| ServiceError::Internal(format!("embedding: {e:#}")))?
-            .pop()
-            .ok_or_else(|| ServiceError::Internal("no query embedding".into()))?;
+        let embedding = ticket
+            .embedding(&self.embed_queue, &loaded.models)
+            .map_err(|e| ServiceError::Internal(format!("embedding: {e}")))?;
         let encode_ms = ms(started);
         let started = Instant::now();
         let query = EngineQuery::new(graph, embedding, alpha, self.config.kernel.labelled)
