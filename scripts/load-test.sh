@@ -14,6 +14,7 @@
 #   T2G_LOAD_DATA=DIR scripts/load-test.sh     # start from a copy of DIR (a --data-dir that
 #                                              # already holds the places: no import)
 #   T2G_LOAD_CONFIG=FILE scripts/load-test.sh  # serve with --config FILE
+#   T2G_LOAD_PROBE_SECONDS=0 scripts/load-test.sh  # skip the 10 s probe of machine stalls
 #
 # Prints one line per phase (requests/s, p50/p90/p99 in ms, non-2xx and failed requests) and
 # fails if any request was not answered 2xx (the server's log is then shown; oha ends the
@@ -87,6 +88,27 @@ load() { # name, extra oha flags...
 # Warm-up (phrase caches, page cache, allocator), then the measured phases.
 load warmup -z 5s
 echo "load average before the measured phases: $(cut -d' ' -f1-3 /proc/loadavg)"
+# How often this machine itself stalls (a virtual machine whose host deschedules it): one
+# busy loop watching its clock while the server is idle. A stall delays every request in
+# flight, so at 16 connections its length adds straight to the tail percentiles.
+probe=${T2G_LOAD_PROBE_SECONDS:-10}
+if [ "$probe" != 0 ]; then
+  python3 - "$probe" <<'PY'
+import sys, time
+seconds = float(sys.argv[1])
+start = last = time.perf_counter()
+gaps = []
+while last - start < seconds:
+    now = time.perf_counter()
+    if now - last > 0.005:
+        gaps.append((now - last) * 1e3)
+    last = now
+gaps.sort()
+worst = ", ".join(f"{g:.0f}" for g in gaps[-5:])
+print(f"machine stalls while idle: {len(gaps)} over 5 ms in {seconds:.0f} s, "
+      f"{sum(g > 20 for g in gaps)} over 20 ms (longest, ms: {worst or '-'})")
+PY
+fi
 load saturation -z "${seconds}s"
 load rate -z "${seconds}s" -q "$rate" --latency-correction
 
