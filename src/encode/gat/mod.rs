@@ -34,8 +34,9 @@
 //! measured per 16-node/24-edge graph, phrase vectors given: ≈0.55–0.95 ms from scene graph to
 //! embedding (0.66–0.97 ms of CPU time), ≈0.4–0.6 ms each in a batch of 32; the training forward
 //! ≈2.3–4.4 ms alone, ≈1.9–2.4 ms each batched (≈4× slower back to back). What remains is
-//! mostly the first layer's node projection (`N × 384 × 1032` multiply-adds) and streaming the
-//! last layer's 4 MB of weights once per batch.
+//! mostly the first layer's node projection (`N × 384 × 1032` multiply-adds), which a
+//! service keeps by phrase ([`FirstLayerCache`]), and streaming the last layer's 4 MB of
+//! weights once per batch, which the service shares between queries waiting together.
 
 mod batch;
 mod config;
