@@ -69,7 +69,8 @@ impl EmbedQueue {
         if batch.is_empty() {
             return 0;
         }
-        let graphs: Vec<SceneGraph> = batch.iter().map(|w| w.graph.clone()).collect();
+        let (graphs, replies): (Vec<SceneGraph>, Vec<oneshot::Sender<Reply>>) =
+            batch.into_iter().map(|w| (w.graph, w.reply)).unzip();
         self.batches.fetch_add(1, Ordering::Relaxed);
         self.graphs
             .fetch_add(graphs.len() as u64, Ordering::Relaxed);
@@ -77,30 +78,28 @@ impl EmbedQueue {
         metrics::counter!("t2g_embed_batches_total").increment(1);
         metrics::counter!("t2g_embed_batch_graphs_total").increment(graphs.len() as u64);
         match models.embed(&graphs) {
-            Ok(vectors) if vectors.len() == batch.len() => {
-                for (w, v) in batch.into_iter().zip(vectors) {
+            Ok(vectors) if vectors.len() == replies.len() => {
+                for (reply, v) in replies.into_iter().zip(vectors) {
                     // A query gone meanwhile (client closed) drops its ticket: nothing to do.
-                    let _ = w.reply.send(Ok(v));
+                    let _ = reply.send(Ok(v));
                 }
             }
             Ok(vectors) => {
-                let e = format!("{} embeddings for {} graphs", vectors.len(), batch.len());
-                for w in batch {
-                    let _ = w.reply.send(Err(e.clone()));
+                let e = format!("{} embeddings for {} graphs", vectors.len(), graphs.len());
+                for reply in replies {
+                    let _ = reply.send(Err(e.clone()));
                 }
             }
             Err(e) => {
                 let e = format!("{e:#}");
-                for w in batch {
-                    let _ = w.reply.send(Err(e.clone()));
+                for reply in replies {
+                    let _ = reply.send(Err(e.clone()));
                 }
             }
         }
         graphs.len()
     }
-}
 
-impl EmbedQueue {
     pub fn stats(&self) -> QueueStats {
         QueueStats {
             batches: self.batches.load(Ordering::Relaxed),
