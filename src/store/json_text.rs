@@ -27,12 +27,6 @@ impl From<Value> for JsonText {
     }
 }
 
-impl From<&Value> for JsonText {
-    fn from(value: &Value) -> Self {
-        Self(value.to_string())
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

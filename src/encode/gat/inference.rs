@@ -215,15 +215,16 @@ impl GatInference {
         // Each missing phrase once, in order of first appearance.
         let mut missing: Vec<usize> = Vec::new();
         let mut seen: std::collections::HashMap<&str, usize> = std::collections::HashMap::new();
-        let mut computed_at = vec![usize::MAX; n];
+        // Node `j`'s row in the product of the missing phrases, if its phrase was missing.
+        let mut computed_at: Vec<Option<usize>> = vec![None; n];
         for (j, row) in held.iter().enumerate() {
             match row {
                 Some(row) => first[j * width..(j + 1) * width].copy_from_slice(row),
                 None => {
-                    computed_at[j] = *seen.entry(refs[j]).or_insert_with(|| {
+                    computed_at[j] = Some(*seen.entry(refs[j]).or_insert_with(|| {
                         missing.push(j);
                         missing.len() - 1
-                    });
+                    }));
                 }
             }
         }
@@ -235,8 +236,8 @@ impl GatInference {
                 rows.extend_from_slice(&x[j * in_dim..(j + 1) * in_dim]);
             }
             let computed = layer.weight.matmul(&rows, missing.len())?;
-            for (j, &at) in computed_at.iter().enumerate() {
-                if at != usize::MAX {
+            for (j, at) in computed_at.iter().enumerate() {
+                if let Some(at) = *at {
                     first[j * width..(j + 1) * width]
                         .copy_from_slice(&computed[at * width..(at + 1) * width]);
                 }

@@ -100,8 +100,7 @@ impl PackedMatrix {
             return Ok(vec![0f32; m * self.n]);
         }
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
+        if Self::rows_independent() {
             let mut out = vec![0f32; m * self.n];
             // SAFETY: the CPU has AVX2 and FMA (checked above); the slice lengths the kernels
             // index by are checked here and in `matmul_fma`.
