@@ -18,7 +18,8 @@ pub struct ServerConfig {
     pub json_logs: bool,
     /// Time given to in-flight requests after SIGTERM/SIGINT.
     pub shutdown_grace_ms: u64,
-    /// CPU-bound work (parsing, encoding, search) running at once; 0 = number of cores.
+    /// Threads of the CPU pool (GAT forwards, search, matched nodes, explanations); 0 =
+    /// number of cores.
     pub cpu_workers: usize,
 }
 

@@ -72,6 +72,15 @@ impl From<crate::search::alpha::AlphaError> for ServiceError {
     }
 }
 
+impl From<super::cpu_pool::PoolError> for ServiceError {
+    fn from(e: super::cpu_pool::PoolError) -> Self {
+        match e {
+            super::cpu_pool::PoolError::Stopped => Self::Unavailable("shutting down".into()),
+            super::cpu_pool::PoolError::Panicked(_) => Self::Internal(e.to_string()),
+        }
+    }
+}
+
 impl From<tokio::task::JoinError> for ServiceError {
     fn from(e: tokio::task::JoinError) -> Self {
         Self::Internal(format!("worker task: {e}"))

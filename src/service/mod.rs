@@ -7,6 +7,7 @@
 
 pub mod api;
 pub mod config;
+pub mod cpu_pool;
 pub mod embed_queue;
 pub mod error;
 pub mod explained;
@@ -20,8 +21,6 @@ pub mod query;
 
 use std::sync::{Arc, OnceLock, RwLock};
 use std::time::{Duration, Instant};
-
-use tokio::sync::Semaphore;
 
 pub use error::ServiceError;
 
@@ -47,8 +46,9 @@ pub struct Service {
     pub captioner: Option<VlmCaptioner>,
     pub llm_parser: Option<LlmParser>,
     pub http: reqwest::Client,
-    /// Bounds CPU-bound work (parsing, GAT, search) to the cores there are.
-    pub cpu: Semaphore,
+    /// Runs CPU-bound work (GAT, search, matched nodes, import batches), `cpu_workers` at
+    /// a time.
+    pub cpu: cpu_pool::CpuPool,
     pub imports: imports::ImportRunner,
     pub matches: matches::MatchLog,
     /// Query graphs waiting for their embedding, computed together.
@@ -97,7 +97,7 @@ impl Service {
             http: reqwest::Client::builder()
                 .user_agent(concat!("t2g/", env!("CARGO_PKG_VERSION")))
                 .build()?,
-            cpu: Semaphore::new(workers),
+            cpu: cpu_pool::CpuPool::start(workers, &tokio::runtime::Handle::current())?,
             imports: imports::ImportRunner::default(),
             matches,
             embed_queue: embed_queue::EmbedQueue::default(),
@@ -194,18 +194,13 @@ impl Service {
         self.started.elapsed().as_secs_f64()
     }
 
-    /// Runs CPU-bound `f` on the blocking pool, at most `cpu_workers` at a time.
+    /// Runs CPU-bound `f` on the CPU pool (`cpu_workers` at a time, in arrival order).
     pub async fn cpu<T, F>(self: &Arc<Self>, f: F) -> Result<T, ServiceError>
     where
         T: Send + 'static,
         F: FnOnce(&Self) -> Result<T, ServiceError> + Send + 'static,
     {
-        let _permit = self
-            .cpu
-            .acquire()
-            .await
-            .map_err(|_| ServiceError::Unavailable("shutting down".into()))?;
         let this = self.clone();
-        tokio::task::spawn_blocking(move || f(&this)).await?
+        self.cpu.run(move || f(&this)).await?
     }
 }

@@ -1,0 +1,166 @@
+//! The threads that run the service's CPU-bound work (GAT forwards, search, matched nodes,
+//! import batches): `server.cpu_workers` of them, taking jobs in arrival order.
+//!
+//! This replaces `spawn_blocking` behind a semaphore of as many permits. There, a freed
+//! permit had to wake the next waiting task, which then woke a blocking thread: two
+//! cross-thread wake-ups before the next job ran, each a wait for the scheduler, and on this
+//! VM a long one. Under saturation a quarter of the CPU time was idle with requests queued
+//! (`vmstat`: 23–27% idle, against 17% with twice the permits, at 1137–1399 against
+//! 1540–1567 queries/s). A worker here takes the next job itself as it finishes one.
+
+use std::panic::AssertUnwindSafe;
+
+use tokio::runtime::Handle;
+use tokio::sync::oneshot;
+
+type Job = Box<dyn FnOnce() + Send>;
+
+/// Why a job gave no result.
+#[derive(Debug, thiserror::Error)]
+pub enum PoolError {
+    #[error("the CPU pool has stopped")]
+    Stopped,
+    #[error("a CPU job panicked: {0}")]
+    Panicked(String),
+}
+
+pub struct CpuPool {
+    jobs: flume::Sender<Job>,
+    workers: usize,
+}
+
+impl std::fmt::Debug for CpuPool {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("CpuPool")
+            .field("workers", &self.workers)
+            .field("queued", &self.jobs.len())
+            .finish()
+    }
+}
+
+impl CpuPool {
+    /// Starts `workers` threads (at least one) in the runtime of `handle`, so that jobs may
+    /// `block_on` its futures. They stop when the pool is dropped, after the queued jobs.
+    pub fn start(workers: usize, handle: &Handle) -> std::io::Result<Self> {
+        let workers = workers.max(1);
+        let (jobs, queue) = flume::unbounded::<Job>();
+        for i in 0..workers {
+            let queue = queue.clone();
+            let handle = handle.clone();
+            std::thread::Builder::new()
+                .name(format!("t2g-cpu-{i}"))
+                .spawn(move || {
+                    let _runtime = handle.enter();
+                    while let Ok(job) = queue.recv() {
+                        job();
+                    }
+                })?;
+        }
+        Ok(Self { jobs, workers })
+    }
+
+    pub fn workers(&self) -> usize {
+        self.workers
+    }
+
+    /// Jobs waiting for a worker.
+    pub fn queued(&self) -> usize {
+        self.jobs.len()
+    }
+
+    /// Runs `f` on a worker and waits for its result. A panic in `f` is its result, as an
+    /// error: the worker goes on with the next job.
+    pub async fn run<T, F>(&self, f: F) -> Result<T, PoolError>
+    where
+        T: Send + 'static,
+        F: FnOnce() -> T + Send + 'static,
+    {
+        let (done, result) = oneshot::channel();
+        let job: Job = Box::new(move || {
+            let outcome =
+                std::panic::catch_unwind(AssertUnwindSafe(f)).map_err(|p| panic_message(&*p));
+            // The caller may be gone (request cancelled): nothing to hand the result to.
+            let _ = done.send(outcome);
+        });
+        self.jobs.send(job).map_err(|_| PoolError::Stopped)?;
+        result
+            .await
+            .map_err(|_| PoolError::Stopped)?
+            .map_err(PoolError::Panicked)
+    }
+}
+
+fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| (*s).to_owned())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "non-string panic payload".to_owned())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn runs_jobs_on_its_workers_and_no_more_at_once() {
+        let pool = Arc::new(CpuPool::start(2, &Handle::current()).expect("pool"));
+        let running = Arc::new(AtomicUsize::new(0));
+        let most = Arc::new(AtomicUsize::new(0));
+        let mut all = tokio::task::JoinSet::new();
+        for i in 0..16usize {
+            let (pool, running, most) = (pool.clone(), running.clone(), most.clone());
+            all.spawn(async move {
+                pool.run(move || {
+                    let now = running.fetch_add(1, Ordering::SeqCst) + 1;
+                    most.fetch_max(now, Ordering::SeqCst);
+                    std::thread::sleep(std::time::Duration::from_millis(5));
+                    running.fetch_sub(1, Ordering::SeqCst);
+                    let name = std::thread::current().name().map(str::to_owned);
+                    (i * i, name)
+                })
+                .await
+            });
+        }
+        let mut squares = Vec::new();
+        while let Some(done) = all.join_next().await {
+            let (square, name) = done.expect("task").expect("job");
+            assert!(name.is_some_and(|n| n.starts_with("t2g-cpu-")));
+            squares.push(square);
+        }
+        squares.sort_unstable();
+        assert_eq!(squares, (0..16).map(|i| i * i).collect::<Vec<_>>());
+        assert_eq!(most.load(Ordering::SeqCst), 2);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_panicking_job_is_an_error_and_the_worker_goes_on() {
+        let pool = CpuPool::start(1, &Handle::current()).expect("pool");
+        let err = pool
+            .run(|| -> usize { panic!("bad input") })
+            .await
+            .expect_err("panicked");
+        assert!(
+            matches!(&err, PoolError::Panicked(m) if m == "bad input"),
+            "{err}"
+        );
+        assert_eq!(pool.run(|| 7).await.expect("next job"), 7);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn jobs_may_block_on_the_runtime() {
+        let pool = CpuPool::start(1, &Handle::current()).expect("pool");
+        let got = pool
+            .run(|| {
+                Handle::current().block_on(async {
+                    tokio::task::yield_now().await;
+                    41 + 1
+                })
+            })
+            .await
+            .expect("job");
+        assert_eq!(got, 42);
+    }
+}
