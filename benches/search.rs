@@ -183,6 +183,7 @@ fn bench(c: &mut Criterion) {
         let mut identical = 0;
         let mut scored = Vec::new();
         let mut opened = Vec::new();
+        let mut bounded = Vec::new();
         let mut entries = Vec::new();
         let mut groups = 0;
         let mut fast_ms = Vec::new();
@@ -196,6 +197,7 @@ fn bench(c: &mut Criterion) {
             fast_ms.push(t.elapsed().as_secs_f64() * 1e3);
             scored.push(s.scored as f64);
             opened.push(s.groups_opened as f64);
+            bounded.push(s.groups_bounded as f64);
             entries.push(s.bound_entries as f64);
             groups = s.groups;
             if exact
@@ -210,12 +212,14 @@ fn bench(c: &mut Criterion) {
         eprintln!(
             "search bench: {n} places, build {build_s:.1} s, {} B/place; fast vs exact top-10 \
              identical for {identical}/{} queries ({:.1}%); median places scored in fast mode \
-             {:.0} (groups opened {:.0} of {groups}, term maxima summed {:.0}); single-pass medians \
+             {:.0} (groups bounded {:.0} and opened {:.0} of {groups}, term maxima summed {:.0}); \
+             single-pass medians \
              fast {:.3} ms, exact {:.3} ms",
             stats.bytes_per_place,
             agreement_queries.min(data.queries.len()),
             100.0 * identical as f64 / agreement_queries.clamp(1, data.queries.len()) as f64,
             median(scored),
+            median(bounded),
             median(opened),
             median(entries),
             median(fast_ms),

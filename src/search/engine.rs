@@ -141,8 +141,10 @@ pub struct SearchStats {
     pub mode: &'static str,
     /// Places scored exactly.
     pub scored: usize,
-    /// Fast mode: groups of similar places whose bound was computed, and those opened.
+    /// Fast mode: groups of similar places; those whose full bound (with their leader's
+    /// sketch bound) was computed; and those opened.
     pub groups: usize,
+    pub groups_bounded: usize,
     pub groups_opened: usize,
     /// Fast mode: `(group, term maximum)` entries summed into the groups' bounds.
     pub bound_entries: usize,
@@ -554,7 +556,7 @@ impl Engine {
         };
         let mut top = TopK::new(k);
         let mut scored = 0;
-        let (mut groups, mut groups_opened, mut bound_entries) = (0, 0, 0);
+        let (mut groups, mut groups_bounded, mut groups_opened, mut bound_entries) = (0, 0, 0, 0);
         let mut consider = |slot: usize, cos: f64, top: &mut TopK| -> Result<(), EngineError> {
             if let Some(hit) = self.hit(query, &lq, &spq, slot, cos, filter)? {
                 scored += 1;
@@ -598,6 +600,7 @@ impl Engine {
                 if !top.admits(semantic + rest) {
                     continue;
                 }
+                groups_bounded += 1;
                 let leader = self.sketch.cosine_bound(&sketched, self.groups.leader(g));
                 let bound = semantic * self.groups.cosine_bound(g, leader) + rest;
                 if top.admits(bound) {
@@ -659,6 +662,7 @@ impl Engine {
             mode: if exhaustive { "exact" } else { "fast" },
             scored,
             groups,
+            groups_bounded,
             groups_opened,
             bound_entries,
         };
