@@ -849,9 +849,16 @@ async fn metrics_docs_and_request_ids() {
         "t2g_index_places",
         "t2g_phrase_cache_hit_ratio",
         "t2g_import_lines_total",
+        "t2g_cpu_jobs_queued",
     ] {
         assert!(text.contains(metric), "{metric} missing from /metrics");
     }
+    let workers: Vec<f64> = text
+        .lines()
+        .filter_map(|l| l.strip_prefix("t2g_cpu_workers "))
+        .filter_map(|v| v.trim().parse().ok())
+        .collect();
+    assert_eq!(workers, vec![app.service.cpu.workers() as f64], "{text}");
     assert!(text.contains("route=\"/queries\""));
     let docs = app.client.get(app.url("/docs/")).send().await.unwrap();
     assert_eq!(docs.status(), 200);

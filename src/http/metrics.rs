@@ -63,6 +63,8 @@ pub fn refresh_gauges(service: &Arc<Service>) {
         let total = (rows.hits + rows.misses).max(1) as f64;
         metrics::gauge!("t2g_gat_row_cache_hit_ratio").set(rows.hits as f64 / total);
     }
+    metrics::gauge!("t2g_cpu_workers").set(service.cpu.workers() as f64);
+    metrics::gauge!("t2g_cpu_jobs_queued").set(service.cpu.queued() as f64);
     metrics::gauge!("t2g_ready").set(if service.is_ready() { 1.0 } else { 0.0 });
     metrics::gauge!("t2g_uptime_seconds").set(service.uptime_s());
 }
