@@ -1,9 +1,9 @@
 //! The learned models behind the service: the phrase encoder (behind an in-memory LRU and a
 //! persistent SQLite phrase table, so each phrase is encoded once per deployment) and the GAT.
 //!
-//! Everything here is CPU-bound and synchronous: call it from `spawn_blocking` (the
-//! SQLite-backed phrase table bridges into the async store with `Handle::block_on`, which is
-//! only allowed off the async worker threads).
+//! Everything here is CPU-bound and synchronous: call it from the CPU pool (`Service::cpu`)
+//! or `spawn_blocking` (the SQLite-backed phrase table bridges into the async store with
+//! `Handle::block_on`, which is only allowed off the async worker threads).
 
 use std::path::Path;
 
