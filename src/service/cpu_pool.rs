@@ -5,8 +5,11 @@
 //! permit had to wake the next waiting task, which then woke a blocking thread: two
 //! cross-thread wake-ups before the next job ran, each a wait for the scheduler, and on this
 //! VM a long one. Under saturation a quarter of the CPU time was idle with requests queued
-//! (`vmstat`: 23–27% idle, against 17% with twice the permits, at 1137–1399 against
-//! 1540–1567 queries/s). A worker here takes the next job itself as it finishes one.
+//! (`vmstat`: 23–26% idle at 1137–1399 queries/s). A worker here takes the next job itself
+//! as it finishes one: 8–9% idle at 1856–1917 queries/s (`docs/benchmarks.md`).
+//!
+//! A job whose caller has gone while it waited (client disconnected, request timed out) is
+//! skipped: under overload, work nobody waits for would only delay the requests behind it.
 
 use std::panic::AssertUnwindSafe;
 
@@ -77,6 +80,9 @@ impl CpuPool {
     {
         let (done, result) = oneshot::channel();
         let job: Job = Box::new(move || {
+            if done.is_closed() {
+                return;
+            }
             let outcome =
                 std::panic::catch_unwind(AssertUnwindSafe(f)).map_err(|p| panic_message(&*p));
             // The caller may be gone (request cancelled): nothing to hand the result to.
@@ -147,6 +153,45 @@ mod tests {
             "{err}"
         );
         assert_eq!(pool.run(|| 7).await.expect("next job"), 7);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_job_whose_caller_left_while_it_waited_is_skipped() {
+        let pool = Arc::new(CpuPool::start(1, &Handle::current()).expect("pool"));
+        let (started_tx, started_rx) = std::sync::mpsc::channel::<()>();
+        let (release_tx, release_rx) = std::sync::mpsc::channel::<()>();
+        let busy = tokio::spawn({
+            let pool = pool.clone();
+            async move {
+                pool.run(move || {
+                    let _ = started_tx.send(());
+                    release_rx.recv().is_ok()
+                })
+                .await
+            }
+        });
+        tokio::task::spawn_blocking(move || started_rx.recv())
+            .await
+            .expect("blocking")
+            .expect("the first job started");
+        let ran = Arc::new(AtomicUsize::new(0));
+        let counted = ran.clone();
+        // Queued behind the busy worker, then abandoned.
+        let abandoned = tokio::time::timeout(
+            std::time::Duration::from_millis(20),
+            pool.run(move || counted.fetch_add(1, Ordering::SeqCst)),
+        )
+        .await;
+        assert!(
+            abandoned.is_err(),
+            "the worker was busy: the job had to wait"
+        );
+        assert_eq!(pool.queued(), 1);
+        release_tx.send(()).expect("release");
+        assert!(busy.await.expect("task").expect("job"));
+        assert_eq!(pool.run(|| 5).await.expect("next job"), 5);
+        assert_eq!(ran.load(Ordering::SeqCst), 0, "the abandoned job ran");
+        assert_eq!(pool.queued(), 0);
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
