@@ -10,6 +10,11 @@
 //!
 //! A job whose caller has gone while it waited (client disconnected, request timed out) is
 //! skipped: under overload, work nobody waits for would only delay the requests behind it.
+//!
+//! Plain threads rather than a rayon pool: inside one, the parallel loops of the libraries a
+//! job calls (candle, gemm, tokenizers) would spread over the pool's threads instead of the
+//! one-thread global pool `t2g serve` sets up for them (`cli/serve.rs`), and rayon's idle
+//! workers spin before they sleep, on cores the HTTP workers need.
 
 use std::panic::AssertUnwindSafe;
 
