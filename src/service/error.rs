@@ -80,9 +80,3 @@ impl From<super::cpu_pool::PoolError> for ServiceError {
         }
     }
 }
-
-impl From<tokio::task::JoinError> for ServiceError {
-    fn from(e: tokio::task::JoinError) -> Self {
-        Self::Internal(format!("worker task: {e}"))
-    }
-}
