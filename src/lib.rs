@@ -12,6 +12,7 @@ pub mod parse;
 pub mod place;
 pub mod search;
 pub mod service;
+pub mod simd;
 pub mod store;
 pub mod train;
 pub mod traversal;

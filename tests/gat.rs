@@ -694,18 +694,12 @@ fn first_layer_cache_keeps_embeddings_bit_for_bit() {
     }
     let stats = cache.stats();
     assert!(stats.len > 0 && stats.hits > 0, "{stats:?}");
-    // Every product is row by row with AVX2 and FMA (packed kernels), so a graph embeds to
-    // the same bits alone as in a batch; without them candle's products may round otherwise.
-    #[cfg(target_arch = "x86_64")]
-    let row_by_row = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
-    #[cfg(not(target_arch = "x86_64"))]
-    let row_by_row = false;
+    // Every product of the inference path is row by row (the packed kernels, AVX2 or
+    // portable alike), so a graph embeds to the same bits alone as in a batch on any CPU.
     let tiny = FirstLayerCache::new(3);
     for (i, g) in graphs.iter().enumerate() {
         let alone = bits(&fast.embed(std::slice::from_ref(g), &features).unwrap());
-        if row_by_row {
-            assert!(alone[0] == want[i], "graph {i}: alone and batched differ");
-        }
+        assert!(alone[0] == want[i], "graph {i}: alone and batched differ");
         for cache in [&cache, &tiny] {
             let got = fast
                 .embed_cached(std::slice::from_ref(g), &features, cache)

@@ -65,6 +65,16 @@ async fn serve(config: Config) -> anyhow::Result<()> {
         .await
         .context("cannot open the service")?;
     tracing::info!(addr = %listener.local_addr()?, data_dir = %service.config.server.data_dir.display(), "listening");
+    let simd = crate::simd::choice();
+    if let Some(value) = &simd.unrecognised {
+        tracing::warn!(%value, "{} is neither auto nor off; using what the CPU offers", crate::simd::ENV);
+    }
+    tracing::info!(
+        kernels = %simd.kernels.as_str(),
+        cpu = %crate::simd::detected().as_str(),
+        reason = %simd.reason,
+        "vector kernels"
+    );
     service.start_background();
     crate::http::serve(service, listener, shutdown_signal()).await?;
     tracing::info!("stopped");

@@ -44,6 +44,8 @@ pub fn render() -> String {
 }
 
 pub fn refresh_gauges(service: &Arc<Service>) {
+    // 1 for the vector kernels this process runs (`avx2+fma`, `avx2` or `portable`).
+    metrics::gauge!("t2g_vector_kernels", "kernels" => crate::simd::kernels().as_str()).set(1.0);
     if let Ok(loaded) = service.loaded() {
         if let Ok(engine) = loaded.engine.read() {
             let stats = engine.stats();

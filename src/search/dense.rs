@@ -67,8 +67,8 @@ impl Distance<f32> for UnitDot {
 /// portable one return the same bits.
 pub fn dot(a: &[f32], b: &[f32]) -> f32 {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2, checked just above.
+    if crate::simd::avx2() {
+        // SAFETY: the CPU supports AVX2 (`simd::avx2` is never true otherwise).
         return unsafe { dot_avx2(a, b) };
     }
     dot_lanes(a, b)
@@ -91,11 +91,11 @@ fn dot_lanes(a: &[f32], b: &[f32]) -> f32 {
 pub fn dot_each(q: &[f32], ps: &[&[f32]], out: &mut Vec<f32>) {
     out.reserve(ps.len());
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
+    if crate::simd::avx2() {
         let mut triples = ps.chunks_exact(3);
         for t in &mut triples {
             if t.iter().all(|p| p.len() == q.len()) {
-                // SAFETY: the CPU supports AVX2 (checked above); the three are as long as `q`.
+                // SAFETY: the CPU supports AVX2 (`simd::avx2`); the three are as long as `q`.
                 out.extend(unsafe { avx2::dot3(q, [t[0], t[1], t[2]]) });
             } else {
                 out.extend(t.iter().map(|p| dot(q, p)));
@@ -214,8 +214,8 @@ fn lanes<A: Accumulator, const L: usize>(a: &[f32], b: &[f32]) -> A {
 /// bits either way.
 pub fn dot_wide(a: &[f32], b: &[f32]) -> f64 {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2, checked just above.
+    if crate::simd::avx2() {
+        // SAFETY: the CPU supports AVX2 (`simd::avx2` is never true otherwise).
         return unsafe { dot_wide_avx2(a, b) };
     }
     dot_wide_lanes(a, b)

@@ -24,8 +24,11 @@
 //!    16-node graph with the default size).
 //! 4. **Softmax and message passing in plain loops** over the `E + N` messages, instead of
 //!    gathered `[E + N, H, C]` tensors and scatter-adds.
-//! 5. **Weights packed once** ([`PackedMatrix`]): products take the weights in the layout
-//!    candle's matmul would copy them into on every call, with the same results bit for bit.
+//! 5. **Weights packed once** ([`PackedMatrix`]): products take the weights in a panel
+//!    layout instead of candle copying them on every call; each output is one chain over
+//!    its own row in a fixed order, so a graph embeds to the same bits in any batch, and on
+//!    every CPU that runs the same kernel (AVX2 + FMA, or the portable one; within rounding
+//!    of each other and of candle's products, whose order depends on the CPU).
 //!
 //! The snapshot does not follow later changes of the model's variables (training): take a new
 //! one after training. It computes in f32 on the CPU whatever the model's dtype and device.
@@ -193,7 +196,7 @@ impl GatInference {
         let Some(layer) = self.hidden.first() else {
             return self.forward(&batch);
         };
-        if !cache.is_enabled() || !PackedMatrix::rows_independent() {
+        if !cache.is_enabled() {
             return self.forward(&batch);
         }
         // Nodes in the order `GraphTensors` packs them.

@@ -4,18 +4,25 @@
 //! the whole right-hand side into a fresh buffer on every call (1.5 MB for the first layer,
 //! 4 MB for the last layer's heads, 1 MB for the output projection), so each query read its
 //! weights twice, wrote them once and page-faulted the buffers in: about half of the GAT's
-//! time. [`PackedMatrix`] keeps the right-hand side in `gemm`'s panel layout from the start
-//! and multiplies without copying.
+//! time. [`PackedMatrix`] keeps the right-hand side in a panel layout from the start and
+//! multiplies without copying.
 //!
-//! **Same results, bit for bit.** With AVX2 and FMA, `gemm` computes every output element as
-//! one fused multiply-add chain over `k` in order, starting from zero (checked for every
-//! shape used here, `m` = 1‥300, against a scalar chain of `f32::mul_add`); the kernels below
-//! do exactly that, so embeddings do not move by a rounding step. Without AVX2 and FMA (where
-//! `gemm` takes other paths) products go through candle as before. The one product of the
-//! inference path that `gemm` computes in another order for small `m` (`[N, 1024] × [1024, 8]`,
-//! the last layer's attention columns) is packed too, so its bits differ from candle's by
-//! rounding, but every product is now row by row: a graph embeds to the same bits alone or
-//! in any batch.
+//! **Results that do not depend on the machine's cache sizes or on the batch.** Each output
+//! element is one chain over `k` in order, starting from zero:
+//! - the AVX2 + FMA kernels below (any x86-64 CPU with both: Intel and AMD alike) round once
+//!   per step, `acc = fma(a, b, acc)`, 16 columns at a time;
+//! - the portable kernel (no AVX2 or FMA, aarch64, or `T2G_SIMD=off`, see [`crate::simd`])
+//!   multiplies, then adds, `acc = acc + a·b`, which every target vectorises without FMA.
+//!   Emulating a fused multiply-add there (`f32::mul_add` calls `fmaf` where the target
+//!   has no FMA) made a graph's forward 46× slower (20.8 ms instead of 0.45 ms).
+//!
+//! So each kernel gives the same bits on every machine that runs it, and a row's result
+//! depends on that row alone: a graph embeds to the same bits alone or in any batch
+//! (`service::embed_queue` and the first-layer row cache rely on it). Against an exact
+//! product each errs by at most the classic bound of a length-`k` sum, `γₖ·Σ|aᵢbᵢ|` with
+//! `γₖ = k·u / (1 − k·u)`, `u` = 2⁻²⁴, so the two kernels agree within twice that, as does
+//! candle: `gemm` picks its kernel and its k-blocking at run time from the CPU's features and
+//! cache sizes, so its order is not one to rely on. The tests check all three bounds.
 
 use candle_core::{DType, Device, Tensor};
 
@@ -30,8 +37,6 @@ pub struct PackedMatrix {
     k: usize,
     n: usize,
     panels: Vec<f32>,
-    /// The matrix as candle holds it, for machines without AVX2 and FMA.
-    tensor: Tensor,
 }
 
 impl std::fmt::Debug for PackedMatrix {
@@ -60,35 +65,23 @@ impl PackedMatrix {
                 panels[at..at + cols.len()].copy_from_slice(cols);
             }
         }
-        Ok(Self {
-            k,
-            n,
-            panels,
-            tensor,
-        })
+        Ok(Self { k, n, panels })
     }
 
     pub fn n(&self) -> usize {
         self.n
     }
 
-    /// Whether each output row depends on its own input row alone, bit for bit (the AVX2
-    /// and FMA kernels); candle's products, taken otherwise, may sum in an order that
-    /// depends on the number of rows.
-    pub fn rows_independent() -> bool {
-        #[cfg(target_arch = "x86_64")]
-        {
-            std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            false
-        }
+    /// `a · self` for `a` `[m, k]` row-major: `[m, n]` row-major, with the AVX2 + FMA
+    /// kernels where the process uses them ([`crate::simd`]), else the portable one (within
+    /// rounding of each other; see the module docs).
+    pub fn matmul(&self, a: &[f32], m: usize) -> Result<Vec<f32>> {
+        self.matmul_with(a, m, crate::simd::avx2_fma())
     }
 
-    /// `a · self` for `a` `[m, k]` row-major: `[m, n]` row-major.
-    pub fn matmul(&self, a: &[f32], m: usize) -> Result<Vec<f32>> {
+    /// [`Self::matmul`] with the kernel chosen by the caller (`simd` is ignored where the CPU
+    /// lacks AVX2 or FMA): the tests compare the two on every machine.
+    fn matmul_with(&self, a: &[f32], m: usize, simd: bool) -> Result<Vec<f32>> {
         if a.len() != m * self.k {
             return Err(super::GatError::InvalidInput(format!(
                 "matmul: {} values for a [{m}, {}] matrix",
@@ -96,19 +89,43 @@ impl PackedMatrix {
                 self.k
             )));
         }
+        let mut out = vec![0f32; m * self.n];
         if m == 0 || self.n == 0 {
-            return Ok(vec![0f32; m * self.n]);
+            return Ok(out);
         }
         #[cfg(target_arch = "x86_64")]
-        if Self::rows_independent() {
-            let mut out = vec![0f32; m * self.n];
-            // SAFETY: the CPU has AVX2 and FMA (checked above); the slice lengths the kernels
-            // index by are checked here and in `matmul_fma`.
+        if simd && crate::simd::detected() == crate::simd::Kernels::Avx2Fma {
+            // SAFETY: the CPU has AVX2 and FMA (checked just above); the slice lengths the
+            // kernels index by are checked in `fma::matmul`.
             unsafe { fma::matmul(a, m, self.k, &self.panels, self.n, &mut out) };
             return Ok(out);
         }
-        let a = Tensor::from_slice(a, (m, self.k), &Device::Cpu)?;
-        Ok(a.matmul(&self.tensor)?.flatten_all()?.to_vec1::<f32>()?)
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = simd;
+        portable(a, m, self.k, &self.panels, self.n, &mut out);
+        Ok(out)
+    }
+}
+
+/// `out[m, n] = a[m, k] · b` with `b` packed as in [`PackedMatrix`]: row by row and panel by
+/// panel, every output a chain over `k` in order from zero of a product and a sum, each
+/// rounded (the 16 columns of a panel vectorise with SSE2, NEON or whatever the target has).
+fn portable(a: &[f32], m: usize, k: usize, panels: &[f32], n: usize, out: &mut [f32]) {
+    if k == 0 {
+        return;
+    }
+    for (row, out_row) in a.chunks_exact(k).zip(out.chunks_exact_mut(n)).take(m) {
+        for (q, panel) in panels.chunks_exact(k * PANEL).enumerate() {
+            let mut acc = [0f32; PANEL];
+            for (&x, b) in row.iter().zip(panel.chunks_exact(PANEL)) {
+                for (acc, &b) in acc.iter_mut().zip(b) {
+                    *acc += x * b;
+                }
+            }
+            let col = q * PANEL;
+            let end = (col + PANEL).min(n);
+            out_row[col..end].copy_from_slice(&acc[..end - col]);
+        }
     }
 }
 
@@ -276,34 +293,142 @@ mod tests {
             .collect()
     }
 
-    /// Equal to candle's matmul bit for bit, for the inference path's shapes, odd widths,
-    /// one row and many.
+    /// The inference path's shapes (first layer, last layer's heads and attention columns,
+    /// output projection), odd widths and an empty inner dimension.
+    const SHAPES: [(usize, usize); 7] = [
+        (384, 1032),
+        (1024, 256),
+        (256, 1024),
+        (1024, 8),
+        (7, 5),
+        (33, 70),
+        (0, 3),
+    ];
+    const ROWS: [usize; 9] = [1, 2, 3, 4, 5, 6, 16, 17, 65];
+
+    /// Exact products (f64; its own error is ~2⁻⁵³ relative, nothing beside f32's) and
+    /// `Σ|aᵢbᵢ|`, the scale of the rounding bound.
+    fn reference(a: &[f32], b: &[f32], m: usize, k: usize, n: usize) -> (Vec<f64>, Vec<f64>) {
+        let mut exact = vec![0f64; m * n];
+        let mut scale = vec![0f64; m * n];
+        for i in 0..m {
+            for p in 0..k {
+                let x = f64::from(a[i * k + p]);
+                for j in 0..n {
+                    let y = f64::from(b[p * n + j]);
+                    exact[i * n + j] += x * y;
+                    scale[i * n + j] += (x * y).abs();
+                }
+            }
+        }
+        (exact, scale)
+    }
+
+    /// The rounding bound of a length-`k` f32 sum of products, `γₖ · Σ|aᵢbᵢ|` with
+    /// `γₖ = k·u / (1 − k·u)`, `u` = 2⁻²⁴ (Higham, *Accuracy and Stability of Numerical
+    /// Algorithms*, §3.1: it holds for any order of summation, fused or not), plus the f64
+    /// reference's own bound.
+    fn bound(k: usize, scale: f64) -> f64 {
+        let gamma = |u: f64| {
+            let ku = k as f64 * u;
+            ku / (1.0 - ku)
+        };
+        (gamma(f64::from(f32::EPSILON) / 2.0) + gamma(f64::EPSILON / 2.0)) * scale
+    }
+
     #[test]
-    fn equals_candle_bit_for_bit() {
-        for (k, n) in [
-            (384, 1032),
-            (1024, 256),
-            (256, 1024),
-            (384, 8),
-            (7, 5),
-            (33, 70),
-        ] {
-            let b = matrix(k, n, (k * n) as u64, 0.1);
+    fn within_the_rounding_bound_of_an_exact_product_with_either_kernel() {
+        let mut worst = 0f64;
+        for (k, n) in SHAPES {
+            let b = matrix(k, n, (k * n) as u64 + 1, 0.1);
             let tb = Tensor::from_slice(&b, (k, n), &Device::Cpu).unwrap();
             let packed = PackedMatrix::new(&tb).unwrap();
             assert_eq!(packed.n(), n);
-            for m in [1, 2, 3, 4, 5, 16, 17, 65] {
+            for m in ROWS {
                 let a = matrix(m, k, m as u64, 1.0);
+                let (exact, scale) = reference(&a, &b, m, k, n);
+                for simd in [true, false] {
+                    let got = packed.matmul_with(&a, m, simd).unwrap();
+                    assert_eq!(got.len(), m * n);
+                    for (i, (g, (e, s))) in got.iter().zip(exact.iter().zip(&scale)).enumerate() {
+                        let err = (f64::from(*g) - e).abs();
+                        assert!(
+                            err <= bound(k, *s),
+                            "[{m}, {k}] x [{k}, {n}] (simd {simd}), output {i}: {g} vs {e}, \
+                             error {err:e} over the bound {:e}",
+                            bound(k, *s)
+                        );
+                        if *s > 0.0 {
+                            worst = worst.max(err / bound(k, *s));
+                        }
+                    }
+                }
+            }
+        }
+        println!("worst error: {worst:.3} of the bound");
+    }
+
+    /// candle's matmul sums in an order of `gemm`'s choosing (it depends on the CPU), so the
+    /// two agree within twice the bound (each within one of the exact product), not bit for
+    /// bit.
+    #[test]
+    fn agrees_with_candle_within_the_rounding_bound() {
+        for (k, n) in SHAPES.into_iter().filter(|(k, _)| *k > 0) {
+            let b = matrix(k, n, (k * n) as u64, 0.1);
+            let tb = Tensor::from_slice(&b, (k, n), &Device::Cpu).unwrap();
+            let packed = PackedMatrix::new(&tb).unwrap();
+            for m in ROWS {
+                let a = matrix(m, k, m as u64 + 7, 1.0);
                 let ta = Tensor::from_slice(&a, (m, k), &Device::Cpu).unwrap();
                 let want = ta.matmul(&tb).unwrap().flatten_all().unwrap();
                 let want = want.to_vec1::<f32>().unwrap();
+                let (_, scale) = reference(&a, &b, m, k, n);
                 let got = packed.matmul(&a, m).unwrap();
                 assert_eq!(got.len(), want.len());
-                let same = got
-                    .iter()
-                    .zip(&want)
-                    .all(|(x, y)| x.to_bits() == y.to_bits());
-                assert!(same, "[{m}, {k}] x [{k}, {n}] differs from candle");
+                for (i, (g, (w, s))) in got.iter().zip(want.iter().zip(&scale)).enumerate() {
+                    let diff = f64::from((g - w).abs());
+                    assert!(
+                        diff <= 2.0 * bound(k, *s),
+                        "[{m}, {k}] x [{k}, {n}] output {i}: {g} vs candle's {w}"
+                    );
+                }
+            }
+        }
+    }
+
+    /// The property the service relies on, which holds for both kernels on every machine:
+    /// a row gives the same bits alone as in any batch. And the two kernels agree within
+    /// twice the rounding bound (each within one of the exact product).
+    #[test]
+    fn rows_are_independent_and_the_kernels_agree_within_rounding() {
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for (k, n) in SHAPES {
+            let b = matrix(k, n, (k * n) as u64 + 3, 0.1);
+            let packed =
+                PackedMatrix::new(&Tensor::from_slice(&b, (k, n), &Device::Cpu).unwrap()).unwrap();
+            for m in ROWS {
+                let a = matrix(m, k, m as u64 + 11, 1.0);
+                let (_, scale) = reference(&a, &b, m, k, n);
+                let simd = packed.matmul_with(&a, m, true).unwrap();
+                let portable = packed.matmul_with(&a, m, false).unwrap();
+                for (i, (x, (y, s))) in simd.iter().zip(portable.iter().zip(&scale)).enumerate() {
+                    assert!(
+                        f64::from((x - y).abs()) <= 2.0 * bound(k, *s),
+                        "[{m}, {k}] x [{k}, {n}] output {i}: {x} (simd) vs {y} (portable)"
+                    );
+                }
+                for (kernel, batch) in [(true, &simd), (false, &portable)] {
+                    for i in 0..m {
+                        let alone = packed
+                            .matmul_with(&a[i * k..(i + 1) * k], 1, kernel)
+                            .unwrap();
+                        assert!(
+                            bits(&alone) == bits(&batch[i * n..(i + 1) * n]),
+                            "[{m}, {k}] x [{k}, {n}] (simd {kernel}): row {i} alone differs \
+                             from the batch"
+                        );
+                    }
+                }
             }
         }
     }

@@ -6,10 +6,10 @@
 //! an `N`-node graph), while a service sees the same few thousand phrases again and again.
 //! Rows are computed once and kept here, LRU, shared by every request.
 //!
-//! **Same results, bit for bit**: with AVX2 and FMA each output of the packed product is one
-//! FMA chain over its own row (see `packed`), so a row computed alone, in another batch or
-//! long ago is the row the full product would give. Without those kernels (candle's products,
-//! whose order may depend on the batch) the cache is not used.
+//! **Same results, bit for bit**: each output of the packed product is one chain over its
+//! own row in a fixed order, with the AVX2 kernels or the portable one alike (see `packed`;
+//! a process runs one of them), so a row computed alone, in another batch or long ago is the
+//! row the full product would give.
 
 use std::num::NonZeroUsize;
 use std::sync::atomic::{AtomicU64, Ordering};
