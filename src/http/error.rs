@@ -9,6 +9,9 @@ use utoipa::ToSchema;
 
 use crate::service::ServiceError;
 
+/// `Retry-After` (seconds) on answers that a retry may fix: still starting, timed out.
+pub const RETRY_AFTER_S: u32 = 1;
+
 /// Every error body.
 #[derive(Debug, Serialize, serde::Deserialize, ToSchema)]
 pub struct Problem {
@@ -33,7 +36,9 @@ impl ServiceError {
             Self::TooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
             Self::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             Self::Invalid(_) => StatusCode::UNPROCESSABLE_ENTITY,
-            Self::NotReady(_) | Self::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
+            Self::NotReady(_) | Self::Timeout(_) | Self::Unavailable(_) => {
+                StatusCode::SERVICE_UNAVAILABLE
+            }
             Self::BadGateway(_) => StatusCode::BAD_GATEWAY,
             Self::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
@@ -51,6 +56,7 @@ impl ServiceError {
             Self::UnsupportedMediaType(_) => "unsupported-media-type",
             Self::Invalid(_) => "invalid",
             Self::NotReady(_) => "not-ready",
+            Self::Timeout(_) => "timeout",
             Self::Unavailable(_) => "unavailable",
             Self::BadGateway(_) => "bad-gateway",
             Self::Internal(_) => "internal",
@@ -77,11 +83,22 @@ impl IntoResponse for ServiceError {
             tracing::debug!(error = %self, "request refused");
         }
         let mut response = (status, Json(self.problem())).into_response();
-        if matches!(self, Self::Unauthorized) {
-            response.headers_mut().insert(
-                axum::http::header::WWW_AUTHENTICATE,
-                axum::http::HeaderValue::from_static("Bearer"),
-            );
+        let headers = response.headers_mut();
+        match self {
+            Self::Unauthorized => {
+                headers.insert(
+                    axum::http::header::WWW_AUTHENTICATE,
+                    axum::http::HeaderValue::from_static("Bearer"),
+                );
+            }
+            // Transient: worth a retry after a short pause.
+            Self::NotReady(_) | Self::Timeout(_) => {
+                headers.insert(
+                    axum::http::header::RETRY_AFTER,
+                    axum::http::HeaderValue::from(RETRY_AFTER_S),
+                );
+            }
+            _ => {}
         }
         response
     }

@@ -29,6 +29,12 @@ pub enum ServiceError {
     /// The models or the index are still loading.
     #[error("the service is starting: {0}")]
     NotReady(String),
+    /// The request ran past `server.request_timeout_ms` and was abandoned.
+    #[error(
+        "the request did not finish within {} ms (server.request_timeout_ms); it was abandoned, retry later",
+        .0.as_millis()
+    )]
+    Timeout(std::time::Duration),
     /// A dependency (VLM, LLM, database) is down or not configured.
     #[error("{0}")]
     Unavailable(String),
