@@ -1,27 +1,34 @@
 //! The `t2g graph` commands as a user runs them: a real process, stdin in, stdout out.
 
+mod support;
+
 use std::io::Write;
 use std::process::{Command, Output, Stdio};
 
 use serde_json::Value;
+use support::child::ChildGuard;
 
 fn t2g(args: &[&str], stdin: &str) -> Output {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_t2g"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .env_remove("T2G_CONFIG")
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("t2g starts");
+    let mut child = ChildGuard::new(
+        Command::new(env!("CARGO_BIN_EXE_t2g"))
+            .args(args)
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .env_remove("T2G_CONFIG")
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("t2g starts"),
+    );
+    // A failed write panics with the child still held by the guard, which kills it.
     child
+        .child_mut()
         .stdin
         .take()
         .expect("stdin is piped")
         .write_all(stdin.as_bytes())
         .expect("stdin accepts input");
-    child.wait_with_output().expect("t2g finishes")
+    child.into_inner().wait_with_output().expect("t2g finishes")
 }
 
 fn json_out(output: &Output) -> Value {

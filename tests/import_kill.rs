@@ -2,12 +2,13 @@
 //! same data directory, and check that the import resumes and finishes with every place
 //! exactly once and a database that passes `PRAGMA integrity_check`.
 
-use std::io::{BufRead, BufReader};
+mod support;
+
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::{Value, json};
+use support::serve_process::{self, ServeProcess};
 
 const PLACES: usize = 320;
 
@@ -42,58 +43,8 @@ fn traversal() -> String {
         + "\n"
 }
 
-struct Server {
-    child: Child,
-    base: String,
-}
-
-fn start(data_dir: &Path) -> Server {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_t2g"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(["serve", "--addr", "127.0.0.1:0", "--data-dir"])
-        .arg(data_dir)
-        .env("T2G_LOG", "info")
-        .env("T2G_MODELS__ENCODER_THREADS", "1")
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("start t2g serve");
-    let stderr = child.stderr.take().expect("stderr");
-    let (tx, rx) = std::sync::mpsc::channel();
-    std::thread::spawn(move || {
-        let mut sent = false;
-        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
-            if !sent && let Some(rest) = line.split("addr=").nth(1) {
-                let addr = rest
-                    .split_whitespace()
-                    .next()
-                    .unwrap_or_default()
-                    .to_owned();
-                let _ = tx.send(addr);
-                sent = true;
-            }
-        }
-    });
-    let addr = rx
-        .recv_timeout(Duration::from_secs(60))
-        .expect("the server logs its address");
-    Server {
-        child,
-        base: format!("http://{addr}"),
-    }
-}
-
-async fn wait_ready(client: &reqwest::Client, base: &str) {
-    let deadline = Instant::now() + Duration::from_secs(180);
-    while Instant::now() < deadline {
-        if let Ok(r) = client.get(format!("{base}/readyz")).send().await
-            && r.status() == 200
-        {
-            return;
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    panic!("not ready");
+fn start(data_dir: &Path) -> ServeProcess {
+    serve_process::start(data_dir, &[])
 }
 
 async fn job(client: &reqwest::Client, base: &str, id: &str) -> Value {
@@ -112,7 +63,7 @@ async fn a_killed_import_resumes_without_loss_or_duplicates() {
     let dir = tempfile::tempdir().expect("tmp");
     let client = reqwest::Client::new();
     let mut server = start(dir.path());
-    wait_ready(&client, &server.base).await;
+    server.wait_ready(&client).await;
     let accepted: Value = client
         .post(format!("{}/imports", server.base))
         .header("content-type", "application/x-ndjson")
@@ -137,15 +88,14 @@ async fn a_killed_import_resumes_without_loss_or_duplicates() {
         assert!(Instant::now() < deadline, "no progress: {j}");
         tokio::time::sleep(Duration::from_millis(20)).await;
     };
-    server.child.kill().expect("SIGKILL");
-    server.child.wait().expect("reaped");
+    server.child.kill().expect("SIGKILL and reaped");
     assert!(
         (done_at_kill as usize) < PLACES,
         "killed after the import already finished ({done_at_kill})"
     );
 
     let mut server = start(dir.path());
-    wait_ready(&client, &server.base).await;
+    server.wait_ready(&client).await;
     let deadline = Instant::now() + Duration::from_secs(300);
     let finished = loop {
         let j = job(&client, &server.base, &id).await;
@@ -193,10 +143,30 @@ async fn a_killed_import_resumes_without_loss_or_duplicates() {
         .unwrap();
     assert_eq!(out["candidates"][0]["key"], "kill-0300", "{out}");
 
-    server.child.kill().expect("stop");
-    server.child.wait().expect("reaped");
+    server.child.kill().expect("stopped and reaped");
     let store = t2g::store::Store::open(dir.path(), &Default::default())
         .await
         .expect("reopen");
     assert_eq!(store.integrity_check().await.expect("pragma"), "ok");
+}
+
+/// A test that fails while its server runs leaves no process behind: the guard kills and
+/// reaps it during the panic's unwinding.
+#[cfg(target_os = "linux")]
+#[test]
+fn a_failing_test_leaves_no_server_running() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let mut pid = None;
+    let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let server = start(dir.path());
+        pid = Some(server.child.id());
+        assert!(Path::new(&format!("/proc/{}", server.child.id())).exists());
+        panic!("a failing assertion while the server runs");
+    }));
+    assert!(outcome.is_err());
+    let pid = pid.expect("the server started");
+    assert!(
+        !Path::new(&format!("/proc/{pid}")).exists(),
+        "t2g serve (pid {pid}) still exists after the test failed"
+    );
 }

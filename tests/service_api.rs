@@ -23,6 +23,49 @@ async fn imported_app(dir: &std::path::Path) -> TestApp {
     app
 }
 
+/// The embeddings the service stored on import (the inference path's packed kernels, the
+/// first-layer row cache, batches of the import) are the checkpoint's candle forward of the
+/// stored graphs within 1e-5 per component: candle sums in an order of its own choosing,
+/// which depends on the CPU, so the two agree within rounding, never bit for bit.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn stored_embeddings_are_the_checkpoints_forward_within_rounding() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let app = imported_app(dir.path()).await;
+    let service = app.service.clone();
+    let model_id = service.loaded().expect("loaded").models.model_id.clone();
+    let rows = service
+        .store
+        .index_rows_as::<t2g::graph::SceneGraph>(&model_id)
+        .await
+        .expect("index rows");
+    assert_eq!(rows.len(), 10);
+    let worst = tokio::task::spawn_blocking(move || {
+        let models = &service.loaded().expect("loaded").models;
+        let graphs: Vec<_> = rows.iter().map(|r| r.graph.clone()).collect();
+        let forward = models
+            .gat
+            .embed(&graphs, &models.features)
+            .expect("forward");
+        let mut worst = 0f32;
+        for (row, want) in rows.iter().zip(&forward) {
+            let stored = row.embedding.as_ref().expect("stored embedding");
+            assert_eq!(stored.len(), want.len());
+            for (a, b) in stored.iter().zip(want) {
+                worst = worst.max((a - b).abs());
+            }
+        }
+        worst
+    })
+    .await
+    .expect("blocking");
+    assert!(
+        worst <= 1e-5,
+        "stored vs candle forward: max abs diff {worst:e}"
+    );
+    println!("stored vs candle forward: max abs diff {worst:e}");
+    app.stop().await;
+}
+
 /// Query graphs waiting together are embedded in one forward, each to the bits it gets alone;
 /// and queries sent all at once (so that they wait together) answer as they do one by one.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -692,6 +735,67 @@ async fn every_error_is_problem_json_with_the_right_status() {
         problem["detail"].as_str().unwrap().contains("vlm.base_url"),
         "{problem}"
     );
+    app.stop().await;
+}
+
+/// A request that runs past `server.request_timeout_ms` is answered with problem JSON (503,
+/// `/problems/timeout`, `Retry-After`), not an empty body, and the service carries on. The
+/// query waits on a loopback VLM that answers only after 60 s, so no machine finishes it
+/// within the 1 s limit.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_request_past_the_timeout_gets_problem_json_with_retry_after() {
+    use std::time::{Duration, Instant};
+    use support::openai_server::{OpenAiServer, Reply};
+
+    let (vlm, base_url) = OpenAiServer::start().await;
+    vlm.push(Reply::chat("A red brick church.").with_delay(Duration::from_secs(60)));
+    let dir = tempfile::tempdir().expect("tmp");
+    let app = TestApp::spawn(dir.path(), |c| {
+        c.server.request_timeout_ms = 1_000;
+        c.vlm.base_url = base_url.clone();
+        c.vlm.model = "fake-vlm".into();
+        c.vlm.timeout_ms = 120_000;
+        c.vlm.max_retries = 0;
+    })
+    .await;
+    let started = Instant::now();
+    let r = app
+        .client
+        .post(app.url("/queries"))
+        .json(&json!({"frames": [{"image": "/9j/4AAQSkZJRgABAQ=="}]}))
+        .send()
+        .await
+        .expect("send");
+    let waited = started.elapsed();
+    assert_eq!(r.status().as_u16(), 503);
+    assert_eq!(
+        r.headers().get("retry-after").and_then(|v| v.to_str().ok()),
+        Some("1")
+    );
+    assert!(
+        r.headers()
+            .get("content-type")
+            .and_then(|v| v.to_str().ok())
+            .is_some_and(|ct| ct.starts_with("application/json")),
+        "{:?}",
+        r.headers()
+    );
+    assert!(r.headers().contains_key("x-request-id"));
+    let problem: Value = r.json().await.expect("a problem JSON body");
+    assert_eq!(problem["type"], "/problems/timeout", "{problem}");
+    assert_eq!(problem["status"], 503);
+    let detail = problem["detail"].as_str().unwrap_or_default();
+    assert!(
+        detail.contains("1000 ms") && detail.contains("server.request_timeout_ms"),
+        "{problem}"
+    );
+    assert_eq!(vlm.request_count(), 1, "the query was waiting on the VLM");
+    assert!(
+        waited >= Duration::from_secs(1) && waited < Duration::from_secs(60),
+        "answered after {waited:?}: by the timeout, not by the VLM"
+    );
+    let (status, health) = app.get_json("/healthz").await;
+    assert_eq!((status, &health["status"]), (200, &json!("ok")));
     app.stop().await;
 }
 

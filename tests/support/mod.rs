@@ -2,4 +2,6 @@
 #![allow(dead_code)]
 
 pub mod app;
+pub mod child;
 pub mod openai_server;
+pub mod serve_process;
