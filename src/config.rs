@@ -63,6 +63,8 @@ pub struct GraphConfig {
     /// Longest description accepted, in bytes.
     pub max_text_bytes: usize,
     pub limits: GraphLimits,
+    /// Word lists of `t2g graph coverage` (what counts as a static content word).
+    pub coverage: crate::parse::coverage::CoverageConfig,
 }
 
 impl Default for GraphConfig {
@@ -73,6 +75,7 @@ impl Default for GraphConfig {
             merge_threshold: 0.7,
             max_text_bytes: 8 * 1024,
             limits: GraphLimits::default(),
+            coverage: Default::default(),
         }
     }
 }

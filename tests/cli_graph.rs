@@ -218,3 +218,54 @@ fn kernel_compares_arbitrary_graphs_as_given() {
     let v: Value = serde_json::from_slice(&unlabelled.stdout).expect("JSON line");
     assert!((v["sp"].as_f64().expect("sp") - 1.0).abs() < 1e-12, "{v}");
 }
+
+#[test]
+fn coverage_reports_kept_words_and_losses() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let file = dir.path().join("t.jsonl");
+    // "cafe" is canonicalised to restaurant by the vocabulary; "glorbish" is no word the rules
+    // know; the car and its colour leave the graph on purpose.
+    std::fs::write(
+        &file,
+        concat!(
+            r#"{"place": "a", "location": {"lat": 1, "lon": 2}, "frames": ["#,
+            r#"{"description": "A red brick church next to a tall tree and a blue car."},"#,
+            r#"{"description": "A cafe with a glorbish awning."}]}"#,
+            "\n"
+        ),
+    )
+    .expect("write");
+    let out = json_out(&t2g(
+        &[
+            "graph",
+            "coverage",
+            file.to_str().expect("utf-8 path"),
+            "--examples",
+            "5",
+        ],
+        "",
+    ));
+    let frames = &out["frames"];
+    assert_eq!(frames["descriptions"], 2, "{out}");
+    assert_eq!(frames["transient_object_words"], 1, "blue: {out}");
+    let content = frames["content_words"].as_u64().expect("count");
+    let kept = frames["kept_words"].as_u64().expect("count");
+    assert!(kept < content && kept >= 5, "{out}");
+    let pct = frames["kept_percent"].as_f64().expect("percent");
+    assert!((pct - 100.0 * kept as f64 / content as f64).abs() < 1e-9);
+    let lost: u64 = ["canonicalised", "attribute_dropped", "not_parsed"]
+        .iter()
+        .map(|k| frames["losses"][k]["words"].as_u64().expect("words"))
+        .sum();
+    assert_eq!(kept + lost, content, "{out}");
+    assert_eq!(out["places"]["descriptions"], 1);
+    let examples = out["examples"].as_array().expect("examples");
+    assert_eq!(examples.len(), 1, "only the cafe lost words: {out}");
+    assert_eq!(examples[0]["frame"], 1);
+}
+
+#[test]
+fn coverage_of_a_missing_file_is_a_one_line_error() {
+    let err = one_line_error(&t2g(&["graph", "coverage", "/nonexistent/x.jsonl"], ""));
+    assert!(err.contains("/nonexistent/x.jsonl"), "{err}");
+}

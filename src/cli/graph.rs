@@ -25,6 +25,15 @@ pub enum GraphCommand {
     Merge,
     /// Scene graph JSON on stdin → statistics JSON on stdout.
     Stats,
+    /// How much of each description of a traversal JSONL reaches its graph: the share of
+    /// static content words kept, and the losses by kind (JSON on stdout).
+    Coverage {
+        /// Traversal JSONL (one place per line, frames with descriptions).
+        file: std::path::PathBuf,
+        /// Also list this many descriptions that lost words, with the words.
+        #[arg(long, default_value_t = 0)]
+        examples: usize,
+    },
     /// JSONL on stdin, each line {"a": graph, "b": graph} → one line {"sp": kernel} per pair.
     Kernel {
         /// Compare path lengths only, ignoring node labels.
@@ -55,6 +64,18 @@ pub fn run(command: GraphCommand, config: &Config) -> anyhow::Result<()> {
                 serde_json::from_str(&read_stdin()?).context("stdin is not a scene graph")?;
             validate(&graph, &config.graph.limits)?;
             write_json(&mut out, &stats(&graph))?;
+        }
+        GraphCommand::Coverage { file, examples } => {
+            let builder = PlaceBuilder::from_config(config)?;
+            let records = crate::traversal::read_file(&file)
+                .with_context(|| format!("cannot read {}", file.display()))?;
+            let report = crate::eval::coverage::measure(
+                &builder,
+                &config.graph.coverage,
+                &records,
+                examples,
+            )?;
+            write_json(&mut out, &report)?;
         }
         GraphCommand::Kernel { unlabelled } => {
             let labelled = config.kernel.labelled && !unlabelled;

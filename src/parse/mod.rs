@@ -51,6 +51,7 @@
 //!
 //! Output is normalised and renumbered "1", "2", ... in order of mention, at most 256 nodes.
 
+pub mod coverage;
 pub mod gold;
 pub mod lexicon;
 pub mod llm;
@@ -107,6 +108,16 @@ impl RuleParser {
 
     pub fn vocabulary(&self) -> &Vocabulary {
         &self.vocab
+    }
+
+    pub fn lexicon(&self) -> &Lexicon {
+        &self.lexicon
+    }
+
+    /// Is `label` a noun the rules know (the lexicon's, or a label or synonym of the
+    /// vocabulary)?
+    pub fn is_known_noun(&self, label: &str) -> bool {
+        self.nouns.contains(label)
     }
 
     pub(crate) fn context(&self) -> Context<'_> {
