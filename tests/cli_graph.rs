@@ -223,14 +223,14 @@ fn kernel_compares_arbitrary_graphs_as_given() {
 fn coverage_reports_kept_words_and_losses() {
     let dir = tempfile::tempdir().expect("tmp");
     let file = dir.path().join("t.jsonl");
-    // "cafe" is canonicalised to restaurant by the vocabulary; "glorbish" is no word the rules
-    // know; the car and its colour leave the graph on purpose.
+    // "cafe" stays as the written head of restaurant; "far" is part of a position-in-image
+    // phrase, dropped by the rules (a loss); the car and its colour leave the graph on purpose.
     std::fs::write(
         &file,
         concat!(
             r#"{"place": "a", "location": {"lat": 1, "lon": 2}, "frames": ["#,
             r#"{"description": "A red brick church next to a tall tree and a blue car."},"#,
-            r#"{"description": "A cafe with a glorbish awning."}]}"#,
+            r#"{"description": "A cafe with a glorbish awning on the far left."}]}"#,
             "\n"
         ),
     )

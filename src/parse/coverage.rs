@@ -3,14 +3,16 @@
 //! A description's *static content words* are its words (`[A-Za-z0-9']+`, lower-cased) that
 //! are neither transient (vehicles, people, animals, sky, weather, light: the word list of the
 //! raw-text baseline), nor scikit-learn English stop words, nor a short list of filler words
-//! that describe the picture rather than the place ("foreground", "visible", "features").
+//! that describe the picture rather than the place ("foreground", "visible", "features"; also
+//! "prominent", "partially", "distant": how an object shows in the frame, not what it is).
 //! Both lists live in `[graph.coverage]`.
 //!
 //! A content word is *kept* when it appears, singular or plural, in the label, an attribute
 //! (signage text included) or a relation of the graph parsed from that description: attached
 //! to a node or edge, never as a raw-text dump. Words the parser read as describing a
-//! transient object ("a **red** car", "**parked** along the curb" after a car) leave the
-//! graph on purpose, with the object; they are counted apart, not as losses. Every other
+//! transient object ("a **red** car", "**parked** along the curb" after a car, the relation
+//! of "a bench **near** a car") leave the graph on purpose, with the object; they are counted
+//! apart, not as losses (the most frequent are reported: `transient_object_top`). Every other
 //! word that does not reach the graph is a loss, classified as:
 //!
 //! * **canonicalised** — the parser made it a node label, and the vocabulary mapped the
@@ -56,7 +58,7 @@ impl Default for CoverageConfig {
             ),
             filler_words: words(
                 "features feature main left right visible background foreground distance \
-                 view image scene",
+                 view image scene prominent prominently partially distant",
             ),
         }
     }
@@ -95,6 +97,8 @@ pub struct DescriptionCoverage {
     pub kept: usize,
     /// Content words that described a transient object and left with it.
     pub transient_object: usize,
+    /// Those words.
+    pub transient_words: Vec<String>,
     /// `(word, why)` for every content word lost.
     pub lost: Vec<(String, LossKind)>,
     /// Labels of nodes whose head is not a known noun.
@@ -174,8 +178,12 @@ impl<'a> Coverage<'a> {
         let mut transient_words = HashSet::new();
         let mut raw_labels = HashSet::new();
         let mut raw_attributes = HashSet::new();
+        let mut transient_ids = HashSet::new();
         for n in &raw.nodes {
             let transient = vocab.is_transient_label(&vocab.canonical_label(&n.label));
+            if transient {
+                transient_ids.insert(n.id.as_str());
+            }
             for w in words(&n.label) {
                 if transient {
                     transient_words.insert(self.key(&w));
@@ -192,6 +200,16 @@ impl<'a> Coverage<'a> {
                     } else {
                         raw_attributes.insert(self.key(&w));
                     }
+                }
+            }
+        }
+        // "a bench near a car": a relation to a transient object leaves with it.
+        for e in &raw.edges {
+            if transient_ids.contains(e.source.as_str())
+                || transient_ids.contains(e.target.as_str())
+            {
+                for w in words(&e.relation) {
+                    transient_words.insert(self.key(&w));
                 }
             }
         }
@@ -212,6 +230,7 @@ impl<'a> Coverage<'a> {
             }
             if transient_words.contains(&key) {
                 out.transient_object += 1;
+                out.transient_words.push(word);
                 continue;
             }
             out.content += 1;
@@ -244,6 +263,8 @@ pub struct CoverageReport {
     pub kept_percent: f64,
     /// Content words that described a transient object (not in `content_words`).
     pub transient_object_words: usize,
+    /// The most frequent of them, `(word, times)`: what left the graph with traffic.
+    pub transient_object_top: Vec<(String, usize)>,
     /// Per kind: how many words were lost, and the most frequent ones.
     pub losses: BTreeMap<String, LossSummary>,
     /// Nodes whose label is not a known noun, and the most frequent such labels.
@@ -271,10 +292,14 @@ impl CoverageReport {
         };
         let mut by_kind: BTreeMap<LossKind, BTreeMap<String, usize>> = BTreeMap::new();
         let mut heads: BTreeMap<String, usize> = BTreeMap::new();
+        let mut transient: BTreeMap<String, usize> = BTreeMap::new();
         for d in items {
             report.content_words += d.content;
             report.kept_words += d.kept;
             report.transient_object_words += d.transient_object;
+            for w in &d.transient_words {
+                *transient.entry(w.clone()).or_default() += 1;
+            }
             for (word, kind) in &d.lost {
                 *by_kind
                     .entry(*kind)
@@ -302,6 +327,7 @@ impl CoverageReport {
             );
         }
         report.wrong_head_labels = most_frequent(heads, TOP_WORDS);
+        report.transient_object_top = most_frequent(transient, TOP_WORDS);
         report
     }
 }
@@ -373,6 +399,7 @@ mod tests {
             content: 4,
             kept: 3,
             transient_object: 1,
+            transient_words: vec!["blue".into()],
             lost: vec![("cafe".into(), LossKind::Canonicalised)],
             wrong_heads: vec!["motion".into()],
         };
@@ -380,6 +407,7 @@ mod tests {
             content: 6,
             kept: 4,
             transient_object: 0,
+            transient_words: vec![],
             lost: vec![
                 ("cafe".into(), LossKind::Canonicalised),
                 ("glorb".into(), LossKind::NotParsed),
@@ -394,5 +422,6 @@ mod tests {
         assert_eq!(r.losses["not_parsed"].words, 1);
         assert_eq!(r.losses["attribute_dropped"].words, 0);
         assert_eq!(r.wrong_head_labels, vec![("motion".into(), 1)]);
+        assert_eq!(r.transient_object_top, vec![("blue".into(), 1)]);
     }
 }

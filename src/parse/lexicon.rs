@@ -18,6 +18,8 @@ struct LexiconFile {
     counts: Vec<String>,
     determiners: Vec<String>,
     fillers: Vec<String>,
+    picture_words: Vec<String>,
+    prepositions: Vec<String>,
     collectives: Vec<String>,
     collectives_kept: Vec<String>,
     nouns: Vec<String>,
@@ -147,6 +149,10 @@ pub struct Lexicon {
     pub counts: HashSet<String>,
     pub determiners: HashSet<String>,
     pub fillers: HashSet<String>,
+    /// Fillers about the picture, not the place ("visible", "background"): dropped.
+    pub picture_words: HashSet<String>,
+    /// Prepositions: never heads; outside a relation phrase they are skipped.
+    pub prepositions: HashSet<String>,
     pub collectives: HashSet<String>,
     pub collectives_kept: HashSet<String>,
     pub nouns: PhraseSet,
@@ -193,6 +199,8 @@ impl Lexicon {
             counts: set(&f.counts),
             determiners: set(&f.determiners),
             fillers: set(&f.fillers),
+            picture_words: set(&f.picture_words),
+            prepositions: set(&f.prepositions),
             collectives: set(&f.collectives),
             collectives_kept: set(&f.collectives_kept),
             nouns: phrases(&f.nouns),
@@ -214,6 +222,13 @@ impl Lexicon {
     /// Is this word a known adjective, colour, material or count?
     pub fn is_modifier(&self, word: &str) -> bool {
         self.modifiers.contains(word) || self.counts.contains(word)
+    }
+
+    /// Is this modifier kept as an attribute? Fillers are, unless they are stop words or
+    /// about the picture ("a **prominent** sign" keeps it, "a **visible** sign" does not).
+    pub fn keeps_modifier(&self, word: &str) -> bool {
+        !self.picture_words.contains(word)
+            && (!self.fillers.contains(word) || !crate::graph::tfidf::is_stop_word(word))
     }
 }
 

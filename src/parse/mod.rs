@@ -11,40 +11,81 @@
 //!   normalisation bridges the chain over dropped transient items.
 //! * **Prose** written by an operator: sentences of noun phrases joined by relation phrases.
 //!
-//! Conventions (the gold set in `tests/fixtures/parser-gold.jsonl` follows them):
+//! Conventions (the gold set in `tests/fixtures/parser-gold.jsonl` follows them). The rule is
+//! *canonical for structure, surface for evidence*: labels and relations are canonical (merging,
+//! the kernel and the encoder rely on them), and what the text said about an object stays on
+//! that object as attributes, so that almost every static content word of a description
+//! reaches its graph (`t2g graph coverage` measures it; see [`coverage`]).
 //!
 //! * A noun phrase is one node: the head noun is the label (canonicalised by the vocabulary),
 //!   colours, materials, sizes, styles and counts are attributes, one word each; runs of other
-//!   modifiers before the head are one attribute ("hair salon sign" → sign ["hair salon"]). A
-//!   synonym that loses a modifier keeps it: "palm trees" → tree ["palm"].
+//!   modifiers before the head are one attribute ("hair salon sign" → sign ["hair salon"]).
+//!   Relative and non-visual modifiers ("various", "nearby", "adjacent", "distinctive",
+//!   "additional") are kept like any modifier; stop words and picture words ("visible",
+//!   "background", "prominent", "partially", "distant") are not.
+//!   A participle right before a noun modifies it ("parked cars" → car ["parked"], "textured
+//!   walls"), also in a list ("parked and moving cars").
+//! * **Written head**: when the vocabulary names the head otherwise, the words of the written
+//!   head that the canonical label lacks are an attribute: "palm trees" → tree ["palm"], "cafe"
+//!   → restaurant ["cafe"], "roadway" → road ["roadway"], "lamp post" → street light ["lamp
+//!   post"], "façade" → wall ["façade"], "traffic signal" → traffic light ["signal"] (not when a
+//!   name already says it: "Main Street" → road ["\"Main Street\""]).
 //! * Visible text is an attribute in double quotes, with its case as written: quoted text,
-//!   capitalised names inside a phrase (`A Verizon sign` → sign ["\"Verizon\""]), and text after
-//!   a signage verb ("reading", "called", "labeled", "with the text" ...). A capitalised name as
+//!   capitalised names inside a phrase (`A Verizon sign` → sign ["\"Verizon\""], a capitalised
+//!   modifier belongs to the name: "Main Street"), and text after a signage verb ("reading",
+//!   "called", "labeled", "with the text" ...); the verb's content words are kept beside the
+//!   text (sign ["labeled", "\"EXIT\""], barrier ["text", "\"GOTHAM\""]). A capitalised name as
 //!   a head keeps its last word as label if it is a known noun ("Main Street" → road
-//!   ["\"Main Street\""]), else it is a `shop`. Text-bearing parts ("the text", "the name",
-//!   "signage", "logo") carrying text are replaced by the text.
+//!   ["\"Main Street\""]), else it is a `shop`; a known noun alone, capitalised ("the Hotel"),
+//!   and a transient thing ("a black SUV") are no names.
 //! * "with X" (also "featuring", "filled with", "that has" ...): if X is a part or property of
 //!   the host (roof, windows, foliage, awning, facade, signage, or any unknown noun), the
-//!   phrase "red roof" becomes an attribute of the host. If X is a stand-alone object (a known
-//!   noun that is not a part: sign, tree, street light, bench, fence ...), X is its own node
-//!   with an edge X → host: `on` if X is a mounted thing (sign, flag, billboard ...) or the host
-//!   a surface (sidewalk, road ...), `in` if the host is an area (park, parking lot, plaza ...),
-//!   else `near`.
+//!   phrase "red roof" becomes an attribute of the host (a text-bearing part keeps its word
+//!   beside its text: "with "OPEN" lettering" → ["lettering", "\"OPEN\""]). If X is a
+//!   stand-alone object (a known noun that is not a part: sign, tree, street light, bench,
+//!   fence ...), X is its own node with an edge X → host: `on` if X is a mounted thing (sign,
+//!   flag, billboard ...) or the host a surface (sidewalk, road ...), `in` if the host is an
+//!   area (park, parking lot, plaza ...), else `near`. A with-word other than "with" is
+//!   evidence about the host ("a building featuring large windows" → building ["featuring",
+//!   "large windows"]), unless its first object is transient: "a parking lot filled with cars"
+//!   → parking lot [] ("filled" leaves with the cars). A relation after a transient
+//!   with-object is the host's ("a parking lot filled with cars sits behind a wall").
 //! * A relation phrase (any phrasing of `config/vocabulary.toml`) makes an edge from the noun
 //!   phrase just before it to the one after it; after a comma it attaches to the clause's
 //!   subject ("a church next to a park, across from a gas station" → church across from gas
 //!   station). "and" after a relation target repeats the relation ("between a bank and a
-//!   shop"). A sentence starting with a relation ("Behind it is a park") is inverted.
-//! * "X of Y": collections and vague parts ("a row of", "a group of", "the edge of") make Y
-//!   the head ("row" is kept as attribute); otherwise Y describes X (an attribute, or its text).
-//! * Non-visual filler is dropped: interpretive clauses ("indicating ...", "providing shade",
-//!   "enhancing ...", "suggesting ..."), position-in-image phrases ("in the background", "on the
-//!   left", "in the foreground") and the words "visible", "prominent", "various", "nearby".
+//!   shop"). A sentence starting with a relation ("Behind it is a park") is inverted. The
+//!   content words of the phrasing that the canonical name lacks are evidence about the source
+//!   ("trees lining the street" → tree ["lining"] --along--> road, "at the corner of" → the
+//!   source gets ["corner"]).
+//! * **Verbs and participles** after an object ("arching", "parked", "sits", "positioned",
+//!   "displaying") are evidence about it: one attribute phrase with the relation words that
+//!   follow ("a streetlight positioned alongside the road" → street light ["positioned
+//!   alongside"] --next to--> road; "a bridge arching over the water" → bridge ["arching"]
+//!   --above--> water). A known object after the verb is its own node ("pedestrians crossing
+//!   the street" keeps the road); other words join the phrase ("a sign displaying parking
+//!   information" → sign ["displaying parking information"]). Words no rule reads ("ahead",
+//!   "directly") are evidence about the object they follow, or the next one if none came yet.
+//!   A preposition is never a head ("mounted above", "driving down the road"); "in motion",
+//!   "under construction" are evidence, not nodes.
+//! * **Interpretive clauses** ("indicating ...", "providing shade", "suggesting ...",
+//!   "likely ...") up to the next comma become one attribute phrase of the object they follow
+//!   (after a comma: the clause subject), stop words removed: "a sign indicating a turn ahead"
+//!   → sign ["indicating turn ahead"]. A phrase that mentions a transient thing ("indicating
+//!   vehicle movement") is dropped with it by normalisation.
+//! * "X of Y": collections and vague parts ("a row of", "a series of", "the edge of") make Y
+//!   the head and are kept as its attribute (tree ["row"], arch ["series"], road ["edge"]),
+//!   stop words aside ("the side of", "the top of"); otherwise Y describes X (an attribute, or
+//!   its text).
+//! * Position-in-image phrases ("in the background", "on the left", "into the distance",
+//!   "towards the camera", "on top") are dropped: they describe the picture, not the place.
 //! * Coordinated phrases in one item ("a storefront and a traffic light") are separate nodes
 //!   without an edge between them.
 //! * Transient things become nodes here and are removed by [`crate::graph::normalize`] (with
 //!   their edges and attributes that mention them), so "a parking lot filled with cars" keeps
-//!   only the parking lot.
+//!   only the parking lot, and what the text said about them ("parked", "walking") leaves
+//!   with them. "Traffic" as an object is transient (the vocabulary maps it to `vehicle`);
+//!   "traffic light", "traffic sign" are not.
 //!
 //! * A description whose every object is transient ("a white van, a black SUV, a man walking")
 //!   yields an empty graph: no node is invented for traffic.

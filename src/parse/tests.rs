@@ -31,7 +31,7 @@ fn enumeration_chains_items_left_to_right() {
         vec!["tree", "construction barrier", "street light", "bench"]
     );
     assert_eq!(g.nodes[0].attributes, vec!["green foliage"]);
-    assert_eq!(g.nodes[1].attributes, vec!["blue", "\"GOTHAM\""]);
+    assert_eq!(g.nodes[1].attributes, vec!["blue", "text", "\"GOTHAM\""]);
     assert_eq!(
         edges(&g),
         vec![
@@ -55,15 +55,20 @@ fn chain_stays_linked_over_a_dropped_item() {
 fn signage_is_kept_as_quoted_attribute() {
     let g = parse("A sign reading GOTHAM above a shop called Joe's.");
     assert_eq!(labels(&g), vec!["sign", "shop"]);
-    assert_eq!(g.nodes[0].attributes, vec!["\"GOTHAM\""]);
-    assert_eq!(g.nodes[1].attributes, vec!["\"Joe's\""]);
+    assert_eq!(g.nodes[0].attributes, vec!["reading", "\"GOTHAM\""]);
+    assert_eq!(g.nodes[1].attributes, vec!["called", "\"Joe's\""]);
     assert_eq!(edges(&g), vec![e("1", "2", "above")]);
     let g = parse("A Verizon sign");
     assert_eq!(g.nodes[0].attributes, vec!["\"Verizon\""]);
     let g = parse("A storefront with a blue awning labeled \"SILVER STAR DELI.\"");
     assert_eq!(
         g.nodes[0].attributes,
-        vec!["blue awning", "\"SILVER STAR DELI\""]
+        vec![
+            "storefront",
+            "blue awning",
+            "labeled",
+            "\"SILVER STAR DELI\""
+        ]
     );
 }
 
@@ -74,7 +79,7 @@ fn with_parts_are_attributes_and_objects_are_nodes() {
     assert_eq!(g.nodes[0].attributes, vec!["red roof", "arched windows"]);
     let g = parse("A building with a sign reading OPEN");
     assert_eq!(labels(&g), vec!["building", "sign"]);
-    assert_eq!(g.nodes[1].attributes, vec!["\"OPEN\""]);
+    assert_eq!(g.nodes[1].attributes, vec!["reading", "\"OPEN\""]);
     assert_eq!(edges(&g), vec![e("2", "1", "on")]);
     let g = parse("A small park with benches");
     assert_eq!(edges(&g), vec![e("2", "1", "in")]);
@@ -84,7 +89,8 @@ fn with_parts_are_attributes_and_objects_are_nodes() {
 fn prose_relation_after_comma_attaches_to_subject() {
     let g = parse("a red brick church next to a small park, across the street from a gas station");
     assert_eq!(labels(&g), vec!["church", "park", "gas station"]);
-    assert_eq!(g.nodes[0].attributes, vec!["red", "brick"]);
+    // "street" of "across the street from" is evidence about the church.
+    assert_eq!(g.nodes[0].attributes, vec!["red", "brick", "street"]);
     assert_eq!(g.nodes[1].attributes, vec!["small"]);
     assert_eq!(
         edges(&g),
@@ -111,12 +117,46 @@ fn transient_things_vanish() {
 }
 
 #[test]
-fn filler_is_dropped() {
+fn interpretive_clauses_are_one_phrase_and_picture_words_are_dropped() {
     let g = parse(
         "A tree providing shade, a prominent sign indicating local commerce in the background",
     );
     assert_eq!(labels(&g), vec!["tree", "sign"]);
-    assert!(g.nodes.iter().all(|n| n.attributes.is_empty()));
+    // "providing shade" mentions a transient thing (shade): dropped with it.
+    assert!(g.nodes[0].attributes.is_empty(), "{g:?}");
+    assert_eq!(g.nodes[1].attributes, vec!["indicating local commerce"]);
+}
+
+#[test]
+fn written_heads_verbs_and_relation_words_stay_on_their_object() {
+    let g = parse("A cafe next to a roadway, and palm trees lining the street.");
+    assert_eq!(labels(&g), vec!["restaurant", "road", "tree", "road"]);
+    assert_eq!(g.nodes[0].attributes, vec!["cafe"]);
+    assert_eq!(g.nodes[1].attributes, vec!["roadway"]);
+    assert_eq!(g.nodes[2].attributes, vec!["palm", "lining"]);
+    assert_eq!(
+        edges(&g),
+        vec![e("1", "2", "next to"), e("3", "4", "along")]
+    );
+    let g = parse("A bridge arching over the river. A sign displaying parking information.");
+    assert_eq!(g.nodes[0].attributes, vec!["arching"]);
+    assert_eq!(edges(&g), vec![e("1", "2", "above")]);
+    assert_eq!(
+        g.nodes[2].attributes,
+        vec!["displaying parking information"]
+    );
+    // What is said about a transient object leaves with it.
+    let g = parse("A car parked near the sidewalk.");
+    assert_eq!(labels(&g), vec!["sidewalk"]);
+    assert!(g.nodes[0].attributes.is_empty(), "{g:?}");
+}
+
+#[test]
+fn prepositions_and_motion_are_never_heads() {
+    let g = parse("A flag mounted above. Vehicles in motion driving down the road.");
+    assert_eq!(labels(&g), vec!["flag", "road"]);
+    assert_eq!(g.nodes[0].attributes, vec!["mounted"]);
+    assert!(parse("Heavy traffic").nodes.is_empty());
 }
 
 #[test]
@@ -124,7 +164,10 @@ fn plurals_synonyms_and_collections() {
     let g = parse("A row of palm trees and two decorative streetlamps");
     assert_eq!(labels(&g), vec!["tree", "street light"]);
     assert_eq!(g.nodes[0].attributes, vec!["row", "palm"]);
-    assert_eq!(g.nodes[1].attributes, vec!["two", "decorative"]);
+    assert_eq!(
+        g.nodes[1].attributes,
+        vec!["two", "decorative", "streetlamp"]
+    );
 }
 
 #[test]
@@ -183,7 +226,10 @@ fn irregular_plurals_of_people_vanish() {
     assert_eq!(labels(&parse("Two men walking past a shop.")), vec!["shop"]);
     // Signage keeps its text.
     let g = parse("A store called \"Men's Wearhouse\"");
-    assert_eq!(g.nodes[0].attributes, vec!["\"Men's Wearhouse\""]);
+    assert_eq!(
+        g.nodes[0].attributes,
+        vec!["store", "called", "\"Men's Wearhouse\""]
+    );
     assert_eq!(
         labels(&parse(
             "Two women and three children standing near a bench."

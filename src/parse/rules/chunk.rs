@@ -4,6 +4,7 @@
 //! "a Verizon sign" → head "sign", attributes ["\"Verizon\""]; "a row of palm trees" → head
 //! "palm trees", attributes ["row"].
 
+use crate::graph::tfidf::is_stop_word;
 use crate::parse::rules::Context;
 use crate::parse::rules::tokens::{Kind, Token};
 
@@ -49,14 +50,17 @@ struct Unit {
     kind: UnitKind,
     lower: String,
     text: String,
+    /// Part of a name: capitalised where a name can start (not the segment's first word).
     capitalised: bool,
+    /// Capitalised as written, also a modifier ("Main" of "Main Street").
+    written_caps: bool,
 }
 
 pub fn quote(text: &str) -> String {
     format!("\"{}\"", text.trim())
 }
 
-fn is_participle(w: &str) -> bool {
+pub fn is_participle(w: &str) -> bool {
     w.len() > 4 && (w.ends_with("ing") || w.ends_with("ed"))
 }
 
@@ -98,13 +102,64 @@ impl Context<'_> {
             return true;
         }
         let lex = self.lex;
-        self.relations.match_at(toks, pos).is_some()
+        lex.prepositions.contains(w)
+            || self.relations.match_at(toks, pos).is_some()
             || lex.with_words.match_at(toks, pos).is_some()
             || lex.signage_verbs.match_at(toks, pos).is_some()
             || lex.drop_clauses.match_at(toks, pos).is_some()
             || lex.conjunctions.match_at(toks, pos).is_some()
             || lex.skip_verbs.match_at(toks, pos).is_some()
             || lex.drop_phrases.match_at(toks, pos).is_some()
+    }
+
+    /// At `pos`, "and" (or "or", "&") followed by a modifier: "red and white", "parked and
+    /// moving cars".
+    pub fn coordinated_modifier(&self, toks: &[Token], pos: usize) -> bool {
+        let conjunction = toks
+            .get(pos)
+            .and_then(Token::word)
+            .is_some_and(|w| matches!(w, "and" | "or" | "&"));
+        conjunction
+            && toks.get(pos + 1).and_then(Token::word).is_some_and(|x| {
+                self.lex.is_modifier(x) || (is_participle(x) && self.modifies_next(toks, pos + 1))
+            })
+    }
+
+    /// Does a noun start at `pos`: a known one, or a transient thing ("cars")?
+    pub fn is_noun_at(&self, toks: &[Token], pos: usize) -> bool {
+        if self
+            .nouns
+            .match_at_plural(toks, pos, |x| self.vocab.singular_word(x))
+            .is_some()
+        {
+            return true;
+        }
+        toks.get(pos).and_then(Token::word).is_some_and(|w| {
+            self.vocab
+                .is_transient_label(&self.vocab.canonical_label(w))
+        })
+    }
+
+    /// After a comma inside a modifier list, does the list go on ("a modern, glass-fronted
+    /// building")? A modifier, or an unknown word that is followed by more of the phrase.
+    fn modifier_list_goes_on(&self, toks: &[Token], j: usize) -> bool {
+        let Some(w) = toks.get(j).and_then(Token::word) else {
+            return false;
+        };
+        if self.lex.is_modifier(w) {
+            return true;
+        }
+        let continues = |k: usize| {
+            toks.get(k).is_some_and(|t| {
+                t.kind == Kind::Word && !self.is_boundary(toks, k) && !self.is_determiner(t)
+            })
+        };
+        continues(j)
+            && self
+                .nouns
+                .match_at_plural(toks, j, |x| self.vocab.singular_word(x))
+                .is_none()
+            && continues(j + 1)
     }
 
     fn is_known_word(&self, w: &str) -> bool {
@@ -143,6 +198,7 @@ impl Context<'_> {
                         lower: t.lower.clone(),
                         text: t.text.clone(),
                         capitalised: false,
+                        written_caps: false,
                     });
                     i += 1;
                     continue;
@@ -151,10 +207,7 @@ impl Context<'_> {
                     // "a tall, multi-story building": a comma inside a modifier list.
                     let in_list = t.is_punct(',')
                         && units.last().is_some_and(|u| u.kind == UnitKind::Modifier)
-                        && toks
-                            .get(i + 1)
-                            .and_then(Token::word)
-                            .is_some_and(|w| lex.is_modifier(w));
+                        && self.modifier_list_goes_on(toks, i + 1);
                     if in_list {
                         i += 1;
                         continue;
@@ -171,6 +224,7 @@ impl Context<'_> {
                             lower: t.lower.clone(),
                             text: t.text.clone(),
                             capitalised: false,
+                            written_caps: false,
                         });
                         i += 1;
                         continue;
@@ -181,6 +235,8 @@ impl Context<'_> {
             }
             let w = t.lower.as_str();
             let started = had_det || !units.is_empty();
+            // Fillers and picture words read as modifiers ("a street scene" → road).
+            let filler = lex.fillers.contains(w) || lex.picture_words.contains(w);
             if units.is_empty() && lex.determiners.contains(w) {
                 had_det = true;
                 i += 1;
@@ -207,6 +263,7 @@ impl Context<'_> {
                     lower: words.join(" "),
                     text: text.join(" "),
                     capitalised: i > initial && t.is_capitalised(),
+                    written_caps: i > initial && t.is_capitalised(),
                 });
                 i += k;
                 continue;
@@ -215,19 +272,18 @@ impl Context<'_> {
                 if lex.determiners.contains(w) {
                     break;
                 }
-                // "red and white awning": a conjunction between modifiers.
-                let and_list = matches!(w, "and" | "or" | "&")
-                    && units.last().is_some_and(|u| u.kind == UnitKind::Modifier)
-                    && toks
-                        .get(i + 1)
-                        .and_then(Token::word)
-                        .is_some_and(|x| lex.is_modifier(x));
+                // "red and white awning", "parked and moving cars": a conjunction between
+                // modifiers.
+                let and_list = units.last().is_some_and(|u| {
+                    u.kind == UnitKind::Modifier
+                        || (u.kind == UnitKind::Unknown && is_participle(&u.lower))
+                }) && self.coordinated_modifier(toks, i);
                 if and_list {
                     i += 1;
                     continue;
                 }
                 // "a nearby building", "the adjacent wall": relation words used as adjectives.
-                let adjectival = lex.fillers.contains(w)
+                let adjectival = filler
                     && toks.get(i + 1).is_some_and(|n| {
                         n.kind == Kind::Word && !matches!(n.lower.as_str(), "to" | "of" | "from")
                     });
@@ -237,32 +293,33 @@ impl Context<'_> {
                     && lex.with_words.match_at(toks, i).is_none()
                     && lex.drop_clauses.match_at(toks, i).is_none()
                     && lex.signage_verbs.match_at(toks, i).is_none()
-                    && self
-                        .nouns
-                        .match_at_plural(toks, i + 1, |x| self.vocab.singular_word(x))
-                        .is_some();
+                    && self.is_noun_at(toks, i + 1);
                 if !adjectival && !before_noun && self.is_boundary(toks, i) {
                     break;
                 }
-            } else if lex.fillers.contains(w)
-                && toks.get(i + 1).is_none_or(|n| n.kind != Kind::Word)
-            {
+            } else if filler && toks.get(i + 1).is_none_or(|n| n.kind != Kind::Word) {
                 break;
             }
-            if is_participle(w) && !self.is_known_word(w) {
+            // "lighting", "cars": nouns, whatever their ending.
+            if is_participle(w) && !self.is_known_word(w) && !self.is_noun_at(toks, i) {
                 // "a winding road": a participle inside the phrase only if a word follows.
                 let continues = toks.get(i + 1).is_some_and(|n| {
                     n.kind == Kind::Word && !self.is_boundary(toks, i + 1) && !self.is_determiner(n)
-                });
-                if !continues || !started {
+                }) || self.coordinated_modifier(toks, i + 1);
+                // "a street leading deeper into ...": after a noun, a participle is a verb
+                // unless it modifies the next word ("a no standing sign").
+                let verb_after_noun = units.last().is_some_and(|u| u.kind == UnitKind::Noun)
+                    && !self.modifies_next(toks, i);
+                if !continues || verb_after_noun {
                     if started {
                         break;
                     }
-                    // A phrase cannot start with a bare participle ("walking").
+                    // A phrase cannot start with a bare participle ("walking"), only with
+                    // one that modifies what follows ("parked white vans").
                     return None;
                 }
             }
-            let kind = if lex.is_modifier(w) || lex.fillers.contains(w) {
+            let kind = if lex.is_modifier(w) || filler {
                 UnitKind::Modifier
             } else {
                 UnitKind::Unknown
@@ -270,15 +327,18 @@ impl Context<'_> {
             let is_caps_word = t.text.len() >= 2
                 && t.text.chars().all(|c| !c.is_lowercase())
                 && t.text.chars().any(char::is_alphabetic);
+            // "A black SUV": a transient thing is no name, however it is written.
             let capitalised = t.is_capitalised()
                 && kind == UnitKind::Unknown
                 && (i > initial || is_caps_word)
-                && w != "i";
+                && w != "i"
+                && !self.is_noun_at(toks, i);
             units.push(Unit {
                 kind,
                 lower: w.to_string(),
                 text: t.text.clone(),
                 capitalised,
+                written_caps: t.is_capitalised() && i > initial,
             });
             i += 1;
             if units.len() > 12 {
@@ -287,7 +347,17 @@ impl Context<'_> {
         }
         let head_at = units
             .iter()
-            .rposition(|u| matches!(u.kind, UnitKind::Noun | UnitKind::Unknown));
+            .rposition(|u| matches!(u.kind, UnitKind::Noun | UnitKind::Unknown))
+            // "a pedestrian waiting": a modifier that is also a noun, last, is the head.
+            .or_else(|| {
+                let last = units.len().checked_sub(1)?;
+                let u = &units[last];
+                let noun = self.nouns.contains(&u.lower)
+                    || self
+                        .vocab
+                        .is_transient_label(&self.vocab.canonical_label(&u.lower));
+                (u.kind == UnitKind::Modifier && noun).then_some(last)
+            });
         let Some(head_at) = head_at else {
             // Only text ("the "OPEN""): a phrase without head, carrying the text.
             let texts: Vec<String> = units
@@ -329,7 +399,9 @@ impl Context<'_> {
                 if collective && preposition_of && !inner.head.is_empty() && !inner.pronoun {
                     let mut merged = inner;
                     let mut modifiers = np.modifiers;
-                    if lex.collectives_kept.contains(&head_word) {
+                    // "a series of arches" → arch ["series"]: the collection word is what
+                    // the text said about the objects (stop words such as "side" aside).
+                    if !is_stop_word(&head_word) {
                         modifiers.push(self.vocab.singular_word(&head_word));
                     }
                     modifiers.append(&mut merged.modifiers);
@@ -357,15 +429,20 @@ impl Context<'_> {
             known: head.kind == UnitKind::Noun,
             ..NounPhrase::default()
         };
-        // A capitalised run ending in the head is a name: "United States Post Office".
+        // A capitalised run ending in the head is a name: "United States Post Office", "Main
+        // Street" (a capitalised modifier belongs to the name).
         let mut name_start = head_at;
         while name_start > 0
-            && units[name_start - 1].capitalised
+            && (units[name_start - 1].capitalised
+                || (units[name_start - 1].written_caps
+                    && units[name_start - 1].kind == UnitKind::Modifier))
             && units[name_start - 1].kind != UnitKind::Text
         {
             name_start -= 1;
         }
-        let head_is_name = head.capitalised;
+        // "the Hotel": a known noun alone, capitalised, is no visible text.
+        let head_is_name =
+            head.capitalised && !(head.kind == UnitKind::Noun && name_start == head_at);
         if head_is_name {
             let name: Vec<&str> = units[name_start..=head_at]
                 .iter()
@@ -405,7 +482,7 @@ impl Context<'_> {
             match u.kind {
                 UnitKind::Modifier => {
                     flush(&mut pending, &mut np);
-                    if !self.lex.fillers.contains(&u.lower) {
+                    if self.lex.keeps_modifier(&u.lower) {
                         np.modifiers.push(u.lower.clone());
                     }
                 }
@@ -424,7 +501,7 @@ impl Context<'_> {
         for u in &units[head_at + 1..] {
             match u.kind {
                 UnitKind::Text => np.texts.push(quote(&u.text)),
-                UnitKind::Modifier if !self.lex.fillers.contains(&u.lower) => {
+                UnitKind::Modifier if self.lex.keeps_modifier(&u.lower) => {
                     np.modifiers.push(u.lower.clone())
                 }
                 _ => {}
