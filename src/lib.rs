@@ -5,6 +5,7 @@ pub mod cli;
 pub mod config;
 pub mod encode;
 pub mod eval;
+pub mod geo;
 pub mod graph;
 pub mod http;
 pub mod kernel;

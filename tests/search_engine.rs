@@ -604,3 +604,180 @@ fn fast_stays_exact_across_sketch_fits_on_embeddings_wider_than_the_sketch() {
         }
     }
 }
+
+/// A re-ranker with a weight on every feature, for the tests.
+fn test_ranker() -> t2g::search::rerank::RankerModel {
+    use t2g::search::rerank::{FEATURES, FORMAT, RankerModel, ShapeWeights};
+    let weights: Vec<f64> = (0..FEATURES.len())
+        .map(|i| 0.05 + 0.01 * i as f64)
+        .collect();
+    RankerModel {
+        format: FORMAT,
+        features: FEATURES.iter().map(|s| s.to_string()).collect(),
+        views: ShapeWeights {
+            weights: weights.clone(),
+            scale: 30.0,
+        },
+        single: ShapeWeights {
+            weights: weights.iter().rev().copied().collect(),
+            scale: 20.0,
+        },
+        candidates: 40,
+        neighbour_radius_m: 25.0,
+        training: serde_json::Value::Null,
+    }
+}
+
+/// The learned ranking re-scores the first stage's candidates: every score is exactly the
+/// sum of its named parts, the list is in score order, the features are the evidence they
+/// claim to be (checked against independent computations), and fast and exact first stages
+/// give the same result.
+#[test]
+fn learned_ranking_scores_candidates_by_named_parts() {
+    use t2g::search::Ranking;
+    let w = world(300, 31);
+    let views = views_of(&w, 33);
+    let indexed: Vec<IndexedPlace> = places(&w)
+        .into_iter()
+        .zip(&views)
+        .map(|(p, v)| p.with_views(v))
+        .collect();
+    let engine = Engine::build(config(0.7), DIM, true, indexed).expect("build");
+    let model = test_ranker();
+    let docs: Vec<String> = w.graphs.iter().map(graph_text).collect();
+    let (chars, char_rows) = TfidfModel::fit_transform(&docs, TfidfOptions::char_grams());
+    let (words, word_rows) = TfidfModel::fit_transform(&docs, TfidfOptions::bigram_baseline());
+    let mut rng = ChaCha8Rng::seed_from_u64(35);
+    for i in 0..15 {
+        let target = i * 19 % 300;
+        let mut qviews = views[target].clone();
+        qviews[i % 3] = graph(&mut rng);
+        let q = &w.graphs[target];
+        let qe = unit(&mut rng);
+        let query = EngineQuery::new(q, qe.clone(), 0.9, true).with_views(&qviews);
+        let filter = SearchFilter::default();
+        let ranked = engine
+            .rank(
+                &query,
+                10,
+                SearchMode::Exact,
+                &filter,
+                Ranking::Learned,
+                Some(&model),
+                0,
+            )
+            .expect("rank");
+        let fast = engine
+            .rank(
+                &query,
+                10,
+                SearchMode::Fast,
+                &filter,
+                Ranking::Learned,
+                Some(&model),
+                0,
+            )
+            .expect("rank");
+        assert_eq!(ranked.hits.len(), 10);
+        let ids = |h: &[t2g::search::Hit]| h.iter().map(|h| h.meta.id).collect::<Vec<_>>();
+        assert_eq!(
+            ids(&fast.hits),
+            ids(&ranked.hits),
+            "fast first stage, same result"
+        );
+        let (first, _) = engine
+            .search(&query, 40, SearchMode::Exact, &filter)
+            .expect("first stage");
+        let pool: Vec<i64> = first.iter().map(|h| h.meta.id).collect();
+        let qchars = chars.transform(&graph_text(q));
+        let qwords = words.transform(&graph_text(q));
+        let mut previous = f64::INFINITY;
+        for hit in &ranked.hits {
+            assert!(
+                pool.contains(&hit.meta.id),
+                "only the first stage's candidates"
+            );
+            let r = hit.rank.as_ref().expect("learned parts");
+            assert_eq!(r.parts.iter().map(|p| p.part).sum::<f64>(), r.final_score);
+            assert_eq!(hit.score, r.final_score);
+            assert!(hit.score <= previous);
+            previous = hit.score;
+            let value = |name: &str| r.parts.iter().find(|p| p.name == name).map(|p| p.value);
+            let slot = hit.meta.id as usize - 1;
+            let brute_chars = cosine(&qchars, &char_rows[slot]);
+            assert!((value("chars").unwrap() - brute_chars).abs() < 1e-9);
+            let brute_words = cosine(&qwords, &word_rows[slot]);
+            assert!((value("words").unwrap() - brute_words).abs() < 1e-9);
+            let cos: f64 = qe
+                .iter()
+                .zip(&w.embeddings[slot])
+                .map(|(a, b)| f64::from(*a) * f64::from(*b))
+                .sum();
+            assert!((value("semantic").unwrap() - cos.clamp(0.0, 1.0)).abs() < 1e-6);
+            let sp = sp_kernel(q, &w.graphs[slot], true);
+            assert!((value("structural").unwrap() - sp).abs() < 1e-9);
+            let aligned = brute_force_views(&views, &qviews)[slot];
+            assert!((value("views").unwrap() - aligned).abs() < 1e-9);
+            // Places are 11.1 m apart: the neighbours within 25 m are the two on either side.
+            let place_lex = brute_force(&w, q, &qe, 1.0, 1.0);
+            let all_views = brute_force_views(&views, &qviews);
+            let neighbour = [
+                slot.wrapping_sub(2),
+                slot.wrapping_sub(1),
+                slot + 1,
+                slot + 2,
+            ]
+            .into_iter()
+            .filter(|&n| n < 300)
+            .map(|n| 0.5 * (place_lex[n] + all_views[n]))
+            .fold(0.0, f64::max);
+            assert!((value("neighbours").unwrap() - neighbour).abs() < 1e-9);
+        }
+    }
+    // Without a model the learned ranking is refused; the fusions need none.
+    let q = EngineQuery::new(&w.graphs[0], w.embeddings[0].clone(), 0.9, true);
+    let filter = SearchFilter::default();
+    assert!(matches!(
+        engine.rank(&q, 5, SearchMode::Exact, &filter, Ranking::Learned, None, 0),
+        Err(EngineError::NoRanker)
+    ));
+    let fusion = engine
+        .rank(&q, 5, SearchMode::Exact, &filter, Ranking::Fusion, None, 0)
+        .expect("fusion");
+    assert!(fusion.hits.iter().all(|h| h.rank.is_none()));
+    assert_eq!(fusion.rerank_ms, 0.0);
+}
+
+/// `ranking: paper` is `α·cosine + (1−α)·kernel`, whatever λ and μ the configuration has.
+#[test]
+fn paper_ranking_is_the_two_term_fusion() {
+    use t2g::search::Ranking;
+    let w = world(200, 41);
+    let engine = Engine::build(config(0.7), DIM, true, places(&w)).expect("build");
+    let mut rng = ChaCha8Rng::seed_from_u64(43);
+    for _ in 0..5 {
+        let q = graph(&mut rng);
+        let qe = unit(&mut rng);
+        let query = EngineQuery::new(&q, qe.clone(), 0.8, true);
+        let ranked = engine
+            .rank(
+                &query,
+                10,
+                SearchMode::Fast,
+                &SearchFilter::default(),
+                Ranking::Paper,
+                None,
+                0,
+            )
+            .expect("paper");
+        let expected = brute_force(&w, &q, &qe, 0.8, 0.0);
+        for hit in &ranked.hits {
+            let slot = hit.meta.id as usize - 1;
+            assert!((hit.score - expected[slot]).abs() < 1e-6);
+            assert_eq!(hit.breakdown.lexical_part, 0.0);
+        }
+        let mut order: Vec<usize> = (0..200).collect();
+        order.sort_by(|&a, &b| expected[b].total_cmp(&expected[a]).then(a.cmp(&b)));
+        assert_eq!(ranked.hits[0].meta.id as usize, order[0] + 1);
+    }
+}

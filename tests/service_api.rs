@@ -225,12 +225,28 @@ async fn import_query_explain_and_reimport() {
         ] {
             assert!(c.get(field).is_some(), "candidate lacks {field}: {c}");
         }
+        // The first stage's fused score is the sum of its parts; the learned score, which
+        // ranks, is the sum of its named parts.
         let b = &c["breakdown"];
         let parts = b["semantic_part"].as_f64().unwrap()
             + b["lexical_part"].as_f64().unwrap()
             + b["structural_part"].as_f64().unwrap();
-        assert!((parts - c["score"].as_f64().unwrap()).abs() < 1e-12);
+        assert!((parts - b["final"].as_f64().unwrap()).abs() < 1e-12);
+        let r = &c["ranking"];
+        let learned: f64 = r["parts"]
+            .as_array()
+            .expect("learned parts")
+            .iter()
+            .map(|p| p["part"].as_f64().unwrap())
+            .sum();
+        assert!(
+            (learned - c["score"].as_f64().unwrap()).abs() < 1e-12,
+            "{c}"
+        );
+        assert_eq!(r["final"], c["score"]);
+        assert_eq!(r["shape"], "single", "an operator's text is one frame");
     }
+    assert_eq!(out["ranking"], "learned");
     for pair in candidates.windows(2) {
         assert!(pair[0]["score"].as_f64() >= pair[1]["score"].as_f64());
     }
@@ -255,7 +271,15 @@ async fn import_query_explain_and_reimport() {
         "the signage corresponds: {phrases:?}"
     );
     assert_eq!(e["score"]["final"], top["breakdown"]["final"]);
-    assert!(e["summary"].as_str().expect("summary").contains("Score"));
+    assert_eq!(explanation["ranking"], top["ranking"]);
+    let summary = e["summary"].as_str().expect("summary");
+    assert!(
+        summary.contains(&format!(
+            "Learned score {:.3} =",
+            top["score"].as_f64().unwrap()
+        )),
+        "{summary}"
+    );
     let dot = app
         .client
         .get(app.url(&format!("/explain/{match_id}?format=dot")))
@@ -276,6 +300,76 @@ async fn import_query_explain_and_reimport() {
     assert_eq!(job["status"], "succeeded");
     let (_, page) = app.get_json("/places?limit=100").await;
     assert_eq!(page["places"].as_array().expect("places").len(), 10);
+    app.stop().await;
+}
+
+/// A request names its ranking: the learned one (default), the first stage's fusion, or the
+/// paper's `α·cosine + (1−α)·kernel`; anything else is refused, naming the choices.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_request_chooses_its_ranking() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let app = imported_app(dir.path()).await;
+    let text = "a bakery with a striped awning and a sign that says ROSA'S";
+    let ask = |ranking: Option<&str>| {
+        let mut body = json!({"text": text, "k": 5, "alpha": 0.8});
+        if let Some(r) = ranking {
+            body["ranking"] = json!(r);
+        }
+        body
+    };
+    let (status, learned) = app.post_json("/queries", &ask(None)).await;
+    assert_eq!(status, 200, "{learned}");
+    assert_eq!(learned["ranking"], "learned");
+    let (_, named) = app.post_json("/queries", &ask(Some("learned"))).await;
+    let ids = |out: &Value| -> Vec<i64> {
+        out["candidates"]
+            .as_array()
+            .expect("candidates")
+            .iter()
+            .map(|c| c["place_id"].as_i64().expect("id"))
+            .collect()
+    };
+    assert_eq!(ids(&named), ids(&learned));
+
+    let (status, paper) = app.post_json("/queries", &ask(Some("paper"))).await;
+    assert_eq!(status, 200, "{paper}");
+    assert_eq!(paper["ranking"], "paper");
+    for c in paper["candidates"].as_array().expect("candidates") {
+        assert!(c.get("ranking").is_none(), "{c}");
+        let b = &c["breakdown"];
+        assert_eq!(b["lexical_weight"], 0.0);
+        assert_eq!(b["alpha"], 0.8);
+        let expected =
+            0.8 * b["semantic"].as_f64().unwrap() + 0.2 * b["structural"].as_f64().unwrap();
+        assert!(
+            (c["score"].as_f64().unwrap() - expected).abs() < 1e-12,
+            "{c}"
+        );
+    }
+    let (status, fusion) = app.post_json("/queries", &ask(Some("fusion"))).await;
+    assert_eq!(status, 200, "{fusion}");
+    for c in fusion["candidates"].as_array().expect("candidates") {
+        assert_eq!(c["score"], c["breakdown"]["final"]);
+        assert!(c["breakdown"]["lexical_weight"].as_f64().unwrap() > 0.0);
+    }
+    // The explanation of a fused match has no learned parts.
+    let id = fusion["candidates"][0]["match_id"].as_str().expect("id");
+    let (_, e) = app.get_json(&format!("/explain/{id}")).await;
+    assert!(e.get("ranking").is_none(), "{e}");
+    assert!(
+        e["explanation"]["summary"]
+            .as_str()
+            .unwrap()
+            .contains("Score")
+    );
+
+    let (status, problem) = app.post_json("/queries", &ask(Some("magic"))).await;
+    assert_eq!(status, 422, "{problem}");
+    let detail = problem["detail"].as_str().unwrap_or_default();
+    assert!(
+        detail.contains("ranking") && detail.contains("learned"),
+        "{problem}"
+    );
     app.stop().await;
 }
 
@@ -332,7 +426,8 @@ async fn explanations_on_demand_agree_with_candidates_and_stay_as_of_query_time(
         assert_eq!(e["query_graph"], out["query_graph"]);
         // The score parts are the candidate's, to the last bit.
         assert_eq!(e["explanation"]["score"], c["breakdown"], "{c}");
-        assert_eq!(e["explanation"]["score"]["final"], c["score"]);
+        assert_eq!(e["ranking"], c["ranking"], "{c}");
+        assert_eq!(e["ranking"]["final"], c["score"]);
         assert_eq!(e["explanation"]["score"]["semantic"], c["semantic"]);
         assert_eq!(e["explanation"]["score"]["lexical"], c["lexical"]);
         assert_eq!(e["explanation"]["score"]["structural"], c["structural"]);

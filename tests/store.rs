@@ -7,7 +7,7 @@ use std::time::Instant;
 use serde_json::{Value, json};
 use sqlx::Connection as _;
 use sqlx::sqlite::SqliteConnection;
-use t2g::eval::geo::haversine_m;
+use t2g::geo::haversine_m;
 use t2g::graph::SceneGraph;
 use t2g::store::{
     CaptionKey, FrameKind, JobStatus, MATCH_GRAPH_SLACK_MS, MatchGraph, NewFrame, NewJob, NewMatch,

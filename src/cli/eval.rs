@@ -1,7 +1,7 @@
 //! `t2g eval`: Recall@K of every retrieval method on a database/query split, with per-query
 //! timings and, on request, a Markdown report with figures.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashSet};
 use std::path::PathBuf;
 
 use anyhow::Context;
@@ -11,22 +11,27 @@ use crate::config::Config;
 use crate::encode::gat::{EncoderFeatures, GatEncoder, PhraseFeatures};
 use crate::encode::{CachedEncoder, OnnxPhraseEncoder};
 use crate::eval::dataset::Side;
+use crate::eval::manifest::Manifest;
 use crate::eval::methods::{
     ScoreMatrix, blend, blend_per_query, embedding_scores, graph_tfidf, mean_phrase_embeddings,
-    raw_tfidf, sp_kernel,
+    raw_tfidf, sp_kernel, static_tfidf,
 };
-use crate::eval::output::{GraphStatsReport, Output, Row, RowKind, ServedSummary, SideStats};
+use crate::eval::output::{
+    CoverageBlock, GraphStatsReport, Output, Row, RowKind, ServedSummary, ShapeComparison,
+    SideStats,
+};
 use crate::eval::recall::{GroundTruth, recall_at_k, top_k};
 use crate::eval::report::{prepare_dir, write_report};
-use crate::eval::served::{agreement, build_engine, run_queries};
+use crate::eval::served::{EngineRun, Serving, agreement, build_engine, run_queries};
 use crate::eval::timing::{
     LEXICAL_SEMANTIC_VS_KERNEL, LEXICAL_WEIGHT, TimingContext, Timings, time_queries,
 };
 use crate::graph::stats::{GraphStats, stats};
 use crate::graph::tfidf::TfidfOptions;
 use crate::place::PlaceBuilder;
-use crate::search::SearchMode;
 use crate::search::alpha::AlphaStrategy;
+use crate::search::rerank::RankerModel;
+use crate::search::{Ranking, SearchMode};
 use crate::train::embed_all;
 
 /// The α strategies of `[search.alpha]`, as `--alpha-strategy` accepts them (clap lists the
@@ -79,6 +84,9 @@ pub struct EvalArgs {
     /// GAT checkpoint directory.
     #[arg(long, default_value = "models/gat")]
     model: PathBuf,
+    /// The learned re-ranker's model.
+    #[arg(long, default_value = "models/ranker/ranker.json")]
+    ranker: PathBuf,
     /// Phrase-encoder model directory.
     #[arg(long, default_value = crate::encode::DEFAULT_MODELS_DIR)]
     encoder_dir: PathBuf,
@@ -255,9 +263,24 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
     );
     let reversed_identical = fused(&queries.reversed(&builder)?)? == full;
 
-    // As served: the ranking engine with the shipped search configuration. "default" is the
-    // configured α strategy in the configured mode (fast unless --exhaustive).
+    // As served: the ranking engine with the shipped search configuration, and the learned
+    // re-ranker unless `search.rerank.ranking` says otherwise. "default" is what `t2g serve`
+    // returns, in the configured mode (fast unless --exhaustive).
+    let ranker = RankerModel::load(&args.ranker)?;
+    anyhow::ensure!(
+        ranker.neighbour_radius_m == config.search.rerank.neighbour_radius_m,
+        "the ranker {} was trained with neighbour_radius_m = {}, search.rerank.neighbour_radius_m is {}",
+        args.ranker.display(),
+        ranker.neighbour_radius_m,
+        config.search.rerank.neighbour_radius_m
+    );
     let engine = build_engine(config, &database, &gat_db)?;
+    let serving = Serving {
+        engine: &engine,
+        config,
+        ranking: config.search.rerank.ranking,
+        ranker: Some(&ranker),
+    };
     let mode = if args.exhaustive {
         SearchMode::Exact
     } else {
@@ -265,22 +288,13 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
     };
     let default_strategy =
         AlphaStrategy::from_config(&config.search.alpha.strategy, &config.search.alpha)?;
-    let served = run_queries(
-        &engine,
-        config,
-        &queries,
-        &gat_q,
-        &default_strategy,
-        max_k,
-        mode,
-    )?;
+    let served = run_queries(serving, &queries, &gat_q, &default_strategy, max_k, mode)?;
     // With --exhaustive the served run already is the exact one.
     let exact = if mode == SearchMode::Exact {
         served.clone()
     } else {
         run_queries(
-            &engine,
-            config,
+            serving,
             &queries,
             &gat_q,
             &default_strategy,
@@ -288,73 +302,151 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
             SearchMode::Exact,
         )?
     };
-    let served_recall = |rankings: &[Vec<usize>]| -> BTreeMap<String, f64> {
-        recall_at_k(rankings, &truth, &args.k)
+    let served_recall = |rankings: &[Vec<usize>], truth: &GroundTruth| -> BTreeMap<String, f64> {
+        recall_at_k(rankings, truth, &args.k)
             .recall
             .iter()
             .map(|(k, v)| (k.to_string(), *v))
             .collect()
     };
-    let mut served_rows = vec![Row {
-        name: "default".into(),
-        alpha_strategy: default_strategy.name().into(),
-        kind: RowKind::Served,
+    let served_row = |name: &str, kind: RowKind, strategy: &str, run: &EngineRun, truth| Row {
+        name: name.into(),
+        alpha_strategy: strategy.into(),
+        kind,
         alpha: None,
-        recall: served_recall(&served.rankings),
+        recall: served_recall(&run.rankings, truth),
+    };
+    let default_name = default_strategy.name();
+    let mut served_rows = vec![served_row(
+        "default",
+        RowKind::Served,
+        default_name,
+        &served,
+        &truth,
+    )];
+
+    // Every query shape a user sends, as served, beside the raw-text baseline of its shape.
+    let transient: HashSet<String> = config
+        .graph
+        .coverage
+        .transient_words
+        .iter()
+        .map(|w| w.to_ascii_lowercase())
+        .collect();
+    let (static_whole, static_views) = static_tfidf(&database, &queries, &transient);
+    let mut baseline_rows = vec![Row {
+        name: "static-views".into(),
+        alpha_strategy: "-".into(),
+        kind: RowKind::Baseline,
+        alpha: None,
+        recall: served_recall(&top_rankings(&static_views, max_k), &truth),
     }];
-    for strategy in &strategies {
-        let run = run_queries(&engine, config, &queries, &gat_q, strategy, max_k, mode)?;
-        served_rows.push(Row {
-            name: format!("served {}", strategy.name()),
-            alpha_strategy: strategy.name().into(),
-            kind: RowKind::Served,
-            alpha: None,
-            recall: served_recall(&run.rankings),
-        });
+    let mut comparisons = vec![ShapeComparison::of(
+        "frames",
+        &served_rows[0],
+        &baseline_rows[0],
+    )];
+    let static_row = |name: &str, scores: &ScoreMatrix| Row {
+        name: name.into(),
+        alpha_strategy: "-".into(),
+        kind: RowKind::Baseline,
+        alpha: None,
+        recall: served_recall(&top_rankings(scores, max_k), &truth),
+    };
+    let joined = queries.joined_text(&builder)?;
+    let short = queries.short_text(&builder)?;
+    let mut shapes: Vec<(String, String, &Side)> = Vec::new();
+    for (frames, partial) in &partials {
+        shapes.push((
+            format!("default, {frames} frame(s)"),
+            format!("static, {frames} frame(s)"),
+            partial,
+        ));
     }
-    // The effect of view-aligned matching, reported on its own: the same engine without it.
+    shapes.push(("default, as text".into(), "static".into(), &joined));
+    shapes.push((
+        "default, short text".into(),
+        "static, short text".into(),
+        &short,
+    ));
+    for (served_name, baseline_name, side) in shapes {
+        let embeddings = embed_all(&model, &side.graphs, &features)?;
+        let run = run_queries(serving, side, &embeddings, &default_strategy, max_k, mode)?;
+        let row = served_row(&served_name, RowKind::Partial, default_name, &run, &truth);
+        let baseline = if baseline_name == "static" {
+            static_row(&baseline_name, &static_whole)
+        } else {
+            static_row(&baseline_name, &static_tfidf(&database, side, &transient).0)
+        };
+        comparisons.push(ShapeComparison::of(
+            served_name.trim_start_matches("default, "),
+            &row,
+            &baseline,
+        ));
+        served_rows.push(row);
+        baseline_rows.push(baseline);
+    }
+
+    // The rankings a request may name instead, and the first stage's α strategies.
+    for (ranking, name) in [(Ranking::Fusion, "fusion"), (Ranking::Paper, "paper")] {
+        let run = run_queries(
+            serving.with(ranking),
+            &queries,
+            &gat_q,
+            &default_strategy,
+            max_k,
+            mode,
+        )?;
+        served_rows.push(served_row(
+            name,
+            RowKind::Served,
+            default_name,
+            &run,
+            &truth,
+        ));
+    }
+    for strategy in &strategies {
+        let run = run_queries(
+            serving.with(Ranking::Fusion),
+            &queries,
+            &gat_q,
+            strategy,
+            max_k,
+            mode,
+        )?;
+        served_rows.push(served_row(
+            &format!("fusion {}", strategy.name()),
+            RowKind::Served,
+            strategy.name(),
+            &run,
+            &truth,
+        ));
+    }
+    // The first stage without view-aligned matching.
     let mut without_views = config.clone();
     without_views.search.view_weight = 0.0;
     let plain_engine = build_engine(&without_views, &database, &gat_db)?;
     let plain = run_queries(
-        &plain_engine,
-        &without_views,
+        Serving {
+            config: &without_views,
+            ..serving.with(Ranking::Fusion).on(&plain_engine)
+        },
         &queries,
         &gat_q,
         &default_strategy,
         max_k,
         mode,
     )?;
-    served_rows.push(Row {
-        name: "default without views".into(),
-        alpha_strategy: default_strategy.name().into(),
-        kind: RowKind::Served,
-        alpha: None,
-        recall: served_recall(&plain.rankings),
-    });
-    // Partial observation as served (with two frames, the views still align).
-    for (frames, partial) in &partials {
-        let embeddings = embed_all(&model, &partial.graphs, &features)?;
-        let run = run_queries(
-            &engine,
-            config,
-            partial,
-            &embeddings,
-            &default_strategy,
-            max_k,
-            mode,
-        )?;
-        served_rows.push(Row {
-            name: format!("default, {frames} frame(s)"),
-            alpha_strategy: default_strategy.name().into(),
-            kind: RowKind::Partial,
-            alpha: None,
-            recall: served_recall(&run.rankings),
-        });
-    }
+    served_rows.push(served_row(
+        "fusion without views",
+        RowKind::Served,
+        default_name,
+        &plain,
+        &truth,
+    ));
     // Views are compared by position, so reversing the query's frames alone changes scores;
-    // reversing the frames on both sides must not (the views still align, and the merged
-    // place graphs are canonical).
+    // reversing the frames on both sides must not (the views still align, the merged place
+    // graphs are canonical, and the re-ranker's view evidence is symmetric).
     let reversed_database = database.reversed(&builder)?;
     let reversed_queries = queries.reversed(&builder)?;
     let reversed_engine = build_engine(
@@ -363,8 +455,7 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
         &embed_all(&model, &reversed_database.graphs, &features)?,
     )?;
     let reversed = run_queries(
-        &reversed_engine,
-        config,
+        serving.on(&reversed_engine),
         &reversed_queries,
         &embed_all(&model, &reversed_queries.graphs, &features)?,
         &default_strategy,
@@ -382,14 +473,18 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
             SearchMode::Fast => "fast".into(),
             SearchMode::Exact => "exact".into(),
         },
+        ranking: serving.ranking.as_str().into(),
+        ranker: Some(args.ranker.display().to_string()),
         lexical_weight: config.search.lexical_weight,
         view_weight: config.search.view_weight,
         reversed_both_sides_identical: Some(reversed_both_identical),
         default_strategy: default_strategy.name().into(),
         fast_exact_top10_identical_percent: agreement(&served.rankings, &exact.rankings, 10),
         search_ms_median: median(&served.search_ms),
+        rerank_ms_median: median(&served.rerank_ms),
         scored_median: median(&served.scored.iter().map(|&s| s as f64).collect::<Vec<_>>()),
     };
+    rows.append(&mut baseline_rows);
     served_rows.append(&mut rows);
     let rows = served_rows;
 
@@ -413,6 +508,49 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
         &queries.records,
     )?;
 
+    let db_coverage =
+        crate::eval::coverage::measure(&builder, &config.graph.coverage, &database.records, 0)?;
+    let q_coverage =
+        crate::eval::coverage::measure(&builder, &config.graph.coverage, &queries.records, 0)?;
+    let coverage = CoverageBlock {
+        database_frames: db_coverage.frames,
+        database_places: db_coverage.places,
+        queries_frames: q_coverage.frames,
+        queries_places: q_coverage.places,
+    };
+    let gat_seed = model
+        .training_meta()
+        .and_then(|m| m.seed)
+        .map_or(serde_json::Value::Null, serde_json::Value::from);
+    let manifest = Manifest::new(
+        args.radius_m,
+        &args.k,
+        queries.records.len(),
+        truth.queries_without_positive(),
+        &[
+            ("database", args.database.as_path()),
+            ("queries", args.queries.as_path()),
+            ("gat_weights", &args.model.join("model.safetensors")),
+            ("gat_config", &args.model.join("config.json")),
+            ("ranker", args.ranker.as_path()),
+            ("encoder_model", &args.encoder_dir.join("model.onnx")),
+            (
+                "encoder_tokenizer",
+                &args.encoder_dir.join("tokenizer.json"),
+            ),
+        ],
+        config,
+        [
+            ("gat".to_owned(), gat_seed),
+            (
+                "ranker".to_owned(),
+                serde_json::Value::from("deterministic (full-batch fit from zero)"),
+            ),
+            ("eval".to_owned(), serde_json::Value::from("none drawn")),
+        ]
+        .into_iter()
+        .collect(),
+    );
     let database_stats: Vec<GraphStats> = database.graphs.iter().map(stats).collect();
     let out = Output {
         queries: queries.records.len(),
@@ -432,6 +570,9 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
         },
         command_line: std::env::args().collect(),
         served: Some(served_summary),
+        comparisons,
+        coverage: Some(coverage),
+        manifest: Some(manifest),
     };
     print_table(&out);
     println!(
@@ -444,7 +585,28 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
             s.reversed_both_sides_identical.unwrap_or(false)
         );
     }
+    if let Some(c) = &out.coverage {
+        println!(
+            "coverage (static content words kept): database frames {:.1}%, places {:.1}%; queries frames {:.1}%, places {:.1}%",
+            c.database_frames.kept_percent,
+            c.database_places.kept_percent,
+            c.queries_frames.kept_percent,
+            c.queries_places.kept_percent
+        );
+    }
+    for c in &out.comparisons {
+        println!(
+            "{:12} {} vs {}: R@1 {:+.1}, R@5 {:+.1}",
+            c.shape, c.served, c.baseline, c.r1_gain, c.r5_gain
+        );
+    }
     print_timings(&out.timings);
+    if let Some(s) = &out.served {
+        println!(
+            "  {:32} {:9.3} ms   (median per query, {} ranking, {} mode; whole search {:.3} ms)",
+            "served rerank stage", s.rerank_ms_median, s.ranking, s.mode, s.search_ms_median
+        );
+    }
     if let Some(path) = &args.json {
         out.write_json(path)
             .with_context(|| format!("cannot write {}", path.display()))?;
@@ -454,6 +616,11 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
         println!("report: {}", files.report_md.display());
     }
     Ok(())
+}
+
+/// The best `k` database places of every query.
+fn top_rankings(scores: &ScoreMatrix, k: usize) -> Vec<Vec<usize>> {
+    scores.iter().map(|s| top_k(s, k)).collect()
 }
 
 fn gat_scores(

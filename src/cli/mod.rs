@@ -4,6 +4,7 @@ mod eval;
 mod graph;
 mod serve;
 mod train;
+mod train_ranker;
 
 use std::path::PathBuf;
 
@@ -34,6 +35,8 @@ pub enum Command {
     Eval(eval::EvalArgs),
     /// Train the GAT place encoder on a traversal (contrastive, InfoNCE).
     Train(train::TrainArgs),
+    /// Train the learned re-ranker's weights on a split, choosing L2 on another.
+    TrainRanker(train_ranker::TrainRankerArgs),
     /// Run the HTTP service.
     Serve(serve::ServeArgs),
     /// Print the OpenAPI document of the HTTP API.
@@ -46,6 +49,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Graph(command) => graph::run(command, &config),
         Command::Train(args) => train::run_train(args, &config),
+        Command::TrainRanker(args) => train_ranker::run_train_ranker(args, &config),
         Command::Eval(args) => eval::run_eval(args, &config),
         Command::Serve(args) => serve::run_serve(args, config),
         Command::Openapi => {

@@ -151,3 +151,69 @@ pub fn blend_per_query(a: &ScoreMatrix, b: &ScoreMatrix, alphas: &[f64]) -> Scor
         .map(|((ra, rb), alpha)| blend_row(ra, rb, *alpha))
         .collect()
 }
+
+/// The raw-text baseline's "static" text: its words (`[A-Za-z0-9']+`) with the transient
+/// ones deleted (`../shared/tools/raw_text_baseline.py`, whose list `[graph.coverage]
+/// transient_words` holds).
+pub fn static_text(text: &str, transient: &std::collections::HashSet<String>) -> String {
+    crate::parse::coverage::words(text)
+        .filter(|w| !transient.contains(w))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// One place's frame descriptions, in order ("" for a frame given as a graph).
+fn frame_texts(record: &crate::traversal::PlaceRecord) -> Vec<&str> {
+    record
+        .frames
+        .iter()
+        .map(|f| match f {
+            crate::place::FrameInput::Description { description, .. } => description.as_str(),
+            crate::place::FrameInput::Graph { .. } => "",
+        })
+        .collect()
+}
+
+/// The raw-text baseline's rows on static text (TF-IDF 1–2-grams, English stop words,
+/// sublinear tf): `static` (each place's frames joined, query against place) and
+/// `static-views` (`0.5·static + 0.5·` the mean over frame positions `i` of frame `i` against
+/// frame `i`, each position fitted on the database's frames at it, "" where a place has no
+/// such frame).
+pub fn static_tfidf(
+    database: &Side,
+    queries: &Side,
+    transient: &std::collections::HashSet<String>,
+) -> (ScoreMatrix, ScoreMatrix) {
+    let options = TfidfOptions::bigram_baseline();
+    let clean = |t: &str| static_text(t, transient);
+    let joined = |s: &Side| -> Vec<String> {
+        s.records
+            .iter()
+            .map(|r| clean(&frame_texts(r).join(" ")))
+            .collect()
+    };
+    let whole = tfidf_scores(&joined(database), &joined(queries), options);
+    let views = database
+        .records
+        .iter()
+        .map(|r| r.frames.len())
+        .max()
+        .unwrap_or(0);
+    let at = |s: &Side, i: usize| -> Vec<String> {
+        s.records
+            .iter()
+            .map(|r| clean(frame_texts(r).get(i).copied().unwrap_or("")))
+            .collect()
+    };
+    let mut side = vec![vec![0.0; database.records.len()]; queries.records.len()];
+    for i in 0..views {
+        let m = tfidf_scores(&at(database, i), &at(queries, i), options);
+        for (row, add) in side.iter_mut().zip(m) {
+            for (x, y) in row.iter_mut().zip(add) {
+                *x += y / views as f64;
+            }
+        }
+    }
+    let combined = blend(&whole, &side, 0.5);
+    (whole, combined)
+}

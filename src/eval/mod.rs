@@ -7,7 +7,7 @@
 
 pub mod coverage;
 pub mod dataset;
-pub mod geo;
+pub mod manifest;
 pub mod methods;
 pub mod output;
 pub mod plots;

@@ -181,6 +181,48 @@ pub struct Output {
     /// How the "default" row (what `t2g serve` returns) was searched.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub served: Option<ServedSummary>,
+    /// Each query shape as served against the raw-text baseline of that shape.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub comparisons: Vec<ShapeComparison>,
+    /// How much of the descriptions reached the graphs (`t2g graph coverage`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coverage: Option<CoverageBlock>,
+    /// Files, models, configuration and build the figures came from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub manifest: Option<crate::eval::manifest::Manifest>,
+}
+
+/// Coverage of the database's and the queries' descriptions, frame graphs and place graphs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CoverageBlock {
+    pub database_frames: crate::parse::coverage::CoverageReport,
+    pub database_places: crate::parse::coverage::CoverageReport,
+    pub queries_frames: crate::parse::coverage::CoverageReport,
+    pub queries_places: crate::parse::coverage::CoverageReport,
+}
+
+/// A served row against its baseline row: the shape, both rows' names, and the differences
+/// in points of Recall@1 and @5.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ShapeComparison {
+    pub shape: String,
+    pub served: String,
+    pub baseline: String,
+    pub r1_gain: f64,
+    pub r5_gain: f64,
+}
+
+impl ShapeComparison {
+    pub fn of(shape: &str, served: &Row, baseline: &Row) -> Self {
+        let gain = |k| served.recall_at(k).unwrap_or(0.0) - baseline.recall_at(k).unwrap_or(0.0);
+        Self {
+            shape: shape.into(),
+            served: served.name.clone(),
+            baseline: baseline.name.clone(),
+            r1_gain: gain(1),
+            r5_gain: gain(5),
+        }
+    }
 }
 
 /// The ranking engine's run over the split with the shipped configuration.
@@ -188,6 +230,12 @@ pub struct Output {
 pub struct ServedSummary {
     /// "fast" (bound-checked exact scoring) or "exact" (`--exhaustive`).
     pub mode: String,
+    /// "learned" (the re-ranker over the first stage), "fusion" or "paper".
+    #[serde(default)]
+    pub ranking: String,
+    /// The re-ranker's model file.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ranker: Option<String>,
     /// λ of `α·[(1−λ)·semantic + λ·lexical] + (1−α)·structural`.
     pub lexical_weight: f64,
     /// μ: share of the lexical evidence from comparing the views side by side.
@@ -199,8 +247,12 @@ pub struct ServedSummary {
     pub default_strategy: String,
     /// Queries whose fast top-10 is identical to the exact top-10 (percent).
     pub fast_exact_top10_identical_percent: f64,
-    /// Median per-query search time of the engine in the mode above (after encoding).
+    /// Median per-query search time of the engine in the mode above (after encoding),
+    /// re-ranking included.
     pub search_ms_median: f64,
+    /// Median per-query time of the re-ranking stage alone.
+    #[serde(default)]
+    pub rerank_ms_median: f64,
     /// Median number of places scored exactly per query.
     pub scored_median: f64,
 }

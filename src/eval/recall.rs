@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 
 use serde::Serialize;
 
-use crate::eval::geo::haversine_m;
+use crate::geo::haversine_m;
 use crate::traversal::Location;
 
 /// The database places within the radius of each query.

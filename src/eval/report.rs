@@ -201,18 +201,113 @@ pub fn render_markdown(out: &Output) -> String {
     if let Some(s) = &out.served {
         let _ = writeln!(
             md,
-            "The \"default\" row is what `t2g serve` returns: {} search, α strategy `{}`, \
-             lexical weight λ = {}, view weight μ = {}. Fast and exact top-10 identical for \
-             {:.1}% of queries; median search {:.3} ms over a median of {:.0} places scored \
-             exactly.\n",
+            "The \"default\" row is what `t2g serve` returns: the `{}` ranking{} over a {} \
+             first stage (α strategy `{}`, lexical weight λ = {}, view weight μ = {}). Fast and \
+             exact top-10 identical for {:.1}% of queries; median search {:.3} ms (of which \
+             re-ranking {:.3} ms) over a median of {:.0} places scored exactly.\n",
+            cell(&s.ranking),
+            s.ranker
+                .as_deref()
+                .map(|r| format!(" (`{}`)", cell(r)))
+                .unwrap_or_default(),
             s.mode,
             cell(&s.default_strategy),
             s.lexical_weight,
             s.view_weight,
             s.fast_exact_top10_identical_percent,
             s.search_ms_median,
+            s.rerank_ms_median,
             s.scored_median
         );
+    }
+
+    if !out.comparisons.is_empty() {
+        let _ = writeln!(
+            md,
+            "## Query shapes against the raw-text baseline
+"
+        );
+        let _ = writeln!(
+            md,
+            "Each shape as served against `raw_text_baseline.py`'s row of the same shape (TF-IDF \
+             1–2-grams, English stop words, sublinear tf, transient words deleted).\n"
+        );
+        let _ = writeln!(
+            md,
+            "| shape | served | baseline | R@1 gain | R@5 gain |\n|---|---|---|---:|---:|"
+        );
+        for c in &out.comparisons {
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {:+.1} | {:+.1} |",
+                cell(&c.shape),
+                cell(&c.served),
+                cell(&c.baseline),
+                c.r1_gain,
+                c.r5_gain
+            );
+        }
+        md.push('\n');
+    }
+
+    if let Some(c) = &out.coverage {
+        let _ = writeln!(md, "## Coverage\n");
+        let _ = writeln!(
+            md,
+            "Static content words of the descriptions that reach the graphs (`t2g graph \
+             coverage`).\n\n| side | graphs | kept | canonicalised | attribute dropped | not \
+             parsed | wrong heads |\n|---|---|---:|---:|---:|---:|---:|"
+        );
+        for (side, graphs, r) in [
+            ("database", "frames", &c.database_frames),
+            ("database", "places", &c.database_places),
+            ("queries", "frames", &c.queries_frames),
+            ("queries", "places", &c.queries_places),
+        ] {
+            let loss = |k: &str| r.losses.get(k).map_or(0.0, |l| l.percent);
+            let _ = writeln!(
+                md,
+                "| {side} | {graphs} | {:.1}% | {:.1}% | {:.1}% | {:.1}% | {} |",
+                r.kept_percent,
+                loss("canonicalised"),
+                loss("attribute_dropped"),
+                loss("not_parsed"),
+                r.wrong_heads
+            );
+        }
+        md.push('\n');
+    }
+
+    if let Some(m) = &out.manifest {
+        let _ = writeln!(md, "## Manifest\n");
+        let _ = writeln!(
+            md,
+            "- Recall@K: {}.\n- radius {} m, K = {:?}, {} queries, {} without a positive.\n- \
+             git commit `{}`, {} build, configuration sha256 `{}`.",
+            m.recall_definition,
+            m.radius_m,
+            m.ks,
+            m.queries,
+            m.queries_without_positive,
+            cell(&m.git_commit),
+            m.profile,
+            m.config_sha256
+        );
+        for (role, seed) in &m.seeds {
+            let _ = writeln!(md, "- seed of {role}: {seed}");
+        }
+        let _ = writeln!(md, "\n| file | path | sha256 | bytes |\n|---|---|---|---:|");
+        for (role, f) in &m.files {
+            let _ = writeln!(
+                md,
+                "| {} | `{}` | `{}` | {} |",
+                cell(role),
+                cell(&f.path),
+                f.sha256,
+                f.bytes
+            );
+        }
+        md.push('\n');
     }
 
     let _ = writeln!(md, "## Frame reversal\n");
@@ -416,6 +511,23 @@ mod tests {
                 "out dir".into(),
             ],
             served: None,
+            comparisons: vec![crate::eval::output::ShapeComparison {
+                shape: "frames".into(),
+                served: "default".into(),
+                baseline: "static-views".into(),
+                r1_gain: 4.5,
+                r5_gain: 1.25,
+            }],
+            coverage: None,
+            manifest: Some(crate::eval::manifest::Manifest::new(
+                25.0,
+                &KS,
+                3,
+                0,
+                &[],
+                &serde_json::json!({}),
+                BTreeMap::new(),
+            )),
         }
     }
 
@@ -519,6 +631,14 @@ mod tests {
         }
         assert!(md.contains("t2g eval --report 'out dir'"));
         assert!(md.contains("| build | 1.500 |"));
+        assert!(
+            md.contains("| frames | default | static-views | +4.5 | +1.2 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains("## Manifest") && md.contains("inclusive"),
+            "{md}"
+        );
         let nodes = Summary::of(&[3.0, 5.0, 8.0, 12.0]).expect("sample");
         assert!(md.contains(&format!(
             "| database | nodes | {:.3} | {:.3} | 3.000 | 12.000 |",

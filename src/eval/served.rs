@@ -7,15 +7,40 @@ use crate::config::Config;
 use crate::eval::dataset::Side;
 use crate::graph::stats::stats;
 use crate::search::alpha::AlphaStrategy;
-use crate::search::{Engine, EngineQuery, IndexedPlace, PlaceMeta, SearchFilter, SearchMode};
+use crate::search::rerank::RankerModel;
+use crate::search::{
+    Engine, EngineQuery, IndexedPlace, PlaceMeta, Ranking, SearchFilter, SearchMode,
+};
 
 /// Rankings (database indices, best first) and per-query search times.
 #[derive(Debug, Clone)]
 pub struct EngineRun {
     pub rankings: Vec<Vec<usize>>,
+    /// The whole ranking (first stage and re-ranking), milliseconds per query.
     pub search_ms: Vec<f64>,
+    /// The re-ranking stage alone (0 for the fusions), milliseconds per query.
+    pub rerank_ms: Vec<f64>,
     /// Places scored exactly per query.
     pub scored: Vec<usize>,
+}
+
+/// How the service ranks: the engine, the configuration, the ranking and its model.
+#[derive(Clone, Copy)]
+pub struct Serving<'a> {
+    pub engine: &'a Engine,
+    pub config: &'a Config,
+    pub ranking: Ranking,
+    pub ranker: Option<&'a RankerModel>,
+}
+
+impl<'a> Serving<'a> {
+    pub fn with(self, ranking: Ranking) -> Self {
+        Self { ranking, ..self }
+    }
+
+    pub fn on(self, engine: &'a Engine) -> Self {
+        Self { engine, ..self }
+    }
 }
 
 /// Builds the engine over `database` (with its GAT embeddings) as the service does.
@@ -51,21 +76,24 @@ pub fn build_engine(
     Ok(Engine::build(config.search.clone(), dim, labelled, places)?)
 }
 
-/// Top-`k` rankings of every query with `strategy` choosing α per query.
+/// Top-`k` rankings of every query, as served: α per query by `strategy` (the first stage's,
+/// or the paper fusion's), then the serving's ranking.
 pub fn run_queries(
-    engine: &Engine,
-    config: &Config,
+    serving: Serving<'_>,
     queries: &Side,
     embeddings: &[Vec<f32>],
     strategy: &AlphaStrategy,
     k: usize,
     mode: SearchMode,
 ) -> anyhow::Result<EngineRun> {
+    let n = queries.graphs.len();
     let mut run = EngineRun {
-        rankings: Vec::with_capacity(queries.graphs.len()),
-        search_ms: Vec::with_capacity(queries.graphs.len()),
-        scored: Vec::with_capacity(queries.graphs.len()),
+        rankings: Vec::with_capacity(n),
+        search_ms: Vec::with_capacity(n),
+        rerank_ms: Vec::with_capacity(n),
+        scored: Vec::with_capacity(n),
     };
+    let config = serving.config;
     for ((g, e), frames) in queries
         .graphs
         .iter()
@@ -76,11 +104,20 @@ pub fn run_queries(
         let started = Instant::now();
         let query =
             EngineQuery::new(g, e.clone(), alpha, config.kernel.labelled).with_views(frames);
-        let (hits, s) = engine.search(&query, k, mode, &SearchFilter::default())?;
+        let ranked = serving.engine.rank(
+            &query,
+            k,
+            mode,
+            &SearchFilter::default(),
+            serving.ranking,
+            serving.ranker,
+            config.search.rerank.candidates,
+        )?;
         run.search_ms.push(started.elapsed().as_secs_f64() * 1e3);
-        run.scored.push(s.scored);
+        run.rerank_ms.push(ranked.rerank_ms);
+        run.scored.push(ranked.stats.scored);
         run.rankings
-            .push(hits.iter().map(|h| h.meta.id as usize).collect());
+            .push(ranked.hits.iter().map(|h| h.meta.id as usize).collect());
     }
     Ok(run)
 }

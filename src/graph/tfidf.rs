@@ -22,15 +22,30 @@ use std::sync::OnceLock;
 use regex::Regex;
 use serde::{Deserialize, Serialize};
 
+/// What a term is: word n-grams (scikit-learn's `analyzer="word"`) or character n-grams
+/// inside word boundaries (`analyzer="char_wb"`: each whitespace-separated word padded with a
+/// space on both sides; here words without a letter or digit, such as the " . " between node
+/// phrases, are skipped, and stop words never apply, as in scikit-learn).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Analyzer {
+    #[default]
+    Word,
+    CharWb,
+}
+
 /// Options of the vectoriser; [`Default`] is scikit-learn's `TfidfVectorizer()`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct TfidfOptions {
-    /// Inclusive range of word n-gram lengths, `(min_n, max_n)` with `1 <= min_n <= max_n`.
+    /// Inclusive range of n-gram lengths, `(min_n, max_n)` with `1 <= min_n <= max_n`: words,
+    /// or characters with [`Analyzer::CharWb`].
     pub ngram_range: (usize, usize),
     /// Remove scikit-learn's [`ENGLISH_STOP_WORDS`] (`stop_words="english"`).
     pub stop_words: bool,
     /// Replace the raw count `tf` by `1 + ln(tf)`.
     pub sublinear_tf: bool,
+    #[serde(default)]
+    pub analyzer: Analyzer,
 }
 
 impl Default for TfidfOptions {
@@ -39,6 +54,7 @@ impl Default for TfidfOptions {
             ngram_range: (1, 1),
             stop_words: false,
             sublinear_tf: false,
+            analyzer: Analyzer::Word,
         }
     }
 }
@@ -51,6 +67,18 @@ impl TfidfOptions {
             ngram_range: (1, 2),
             stop_words: true,
             sublinear_tf: true,
+            analyzer: Analyzer::Word,
+        }
+    }
+
+    /// `TfidfVectorizer(analyzer="char_wb", ngram_range=(3, 5), sublinear_tf=True)`: robust to
+    /// inflection and compounding ("storefronts", "red-brick", "multistory").
+    pub fn char_grams() -> Self {
+        Self {
+            ngram_range: (3, 5),
+            stop_words: false,
+            sublinear_tf: true,
+            analyzer: Analyzer::CharWb,
         }
     }
 }
@@ -217,6 +245,9 @@ pub fn analyze(text: &str, options: &TfidfOptions) -> Vec<String> {
         1 <= min_n && min_n <= max_n,
         "invalid ngram_range ({min_n}, {max_n}): need 1 <= min_n <= max_n"
     );
+    if options.analyzer == Analyzer::CharWb {
+        return char_wb_ngrams(text, min_n, max_n);
+    }
     let mut tokens = tokenize(text);
     if options.stop_words {
         tokens.retain(|t| !is_stop_word(t));
@@ -229,6 +260,30 @@ pub fn analyze(text: &str, options: &TfidfOptions) -> Vec<String> {
         terms.extend(tokens.windows(n).map(|w| w.join(" ")));
     }
     terms
+}
+
+/// scikit-learn's `_char_wb_ngrams` on the lower-cased text: for each whitespace-separated
+/// word (with a letter or digit), padded as `" word "`, every run of `min_n..=max_n`
+/// characters; a padded word shorter than `min_n` counts once, whole.
+fn char_wb_ngrams(text: &str, min_n: usize, max_n: usize) -> Vec<String> {
+    let mut grams = Vec::new();
+    for word in text.to_lowercase().split_whitespace() {
+        if !word.chars().any(char::is_alphanumeric) {
+            continue;
+        }
+        let padded: Vec<char> = std::iter::once(' ')
+            .chain(word.chars())
+            .chain(std::iter::once(' '))
+            .collect();
+        for n in min_n..=max_n {
+            if padded.len() <= n {
+                grams.push(padded.iter().collect());
+                break;
+            }
+            grams.extend(padded.windows(n).map(|w| w.iter().collect::<String>()));
+        }
+    }
+    grams
 }
 
 /// True if `word` (lower-case) is one of scikit-learn's English stop words.
@@ -661,5 +716,40 @@ mod tests {
     fn empty_corpus_is_all_zero() {
         let sim = pairwise_cosine(&["", "a ."], TfidfOptions::default());
         assert_eq!(sim, vec![vec![0.0, 0.0], vec![0.0, 0.0]]);
+    }
+
+    /// scikit-learn 1.9: `TfidfVectorizer(analyzer="char_wb", ngram_range=(3, 5),
+    /// sublinear_tf=True)` on these documents has 130 terms and these cosines.
+    #[test]
+    fn char_grams_match_scikit_learn() {
+        let docs = [
+            "The red chair next to the table",
+            "a table and a lamp",
+            "Red lamp, red chair!",
+            "",
+            "storefronts multistory",
+        ];
+        let model = TfidfModel::fit(&docs, TfidfOptions::char_grams());
+        assert_eq!(model.vocabulary_len(), 130);
+        let mut grams = analyze("a Lamp!", &TfidfOptions::char_grams());
+        grams.sort();
+        assert_eq!(
+            grams,
+            [
+                " a ", " la", " lam", " lamp", "amp", "amp!", "amp! ", "lam", "lamp", "lamp!",
+                "mp!", "mp! ", "p! "
+            ]
+        );
+        let c = pairwise_cosine(&docs, TfidfOptions::char_grams());
+        for (i, j, want) in [
+            (0, 1, 0.227981),
+            (0, 2, 0.30789),
+            (1, 2, 0.140082),
+            (4, 4, 1.0),
+        ] {
+            assert!((c[i][j] - want).abs() < 1e-6, "({i}, {j}): {}", c[i][j]);
+        }
+        assert_eq!(c[3][0], 0.0);
+        assert!(analyze(" . , ", &TfidfOptions::char_grams()).is_empty());
     }
 }

@@ -53,6 +53,53 @@ pub struct SearchConfig {
     pub hnsw: HnswConfig,
     /// How α is chosen.
     pub alpha: AlphaConfig,
+    /// How results are ranked by default, and the learned re-ranker's stage.
+    pub rerank: RerankConfig,
+}
+
+/// How a query's results are ranked.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, utoipa::ToSchema)]
+#[serde(rename_all = "lowercase")]
+pub enum Ranking {
+    /// The first stage's candidates re-scored by the learned linear model (`models.ranker_dir`).
+    #[default]
+    Learned,
+    /// The first stage alone: `α·[(1−λ)·semantic + λ·lexical] + (1−α)·structural`.
+    Fusion,
+    /// The paper's fusion: `α·cosine + (1−α)·shortest-path kernel` (λ = 0, no views).
+    Paper,
+}
+
+impl Ranking {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Learned => "learned",
+            Self::Fusion => "fusion",
+            Self::Paper => "paper",
+        }
+    }
+}
+
+/// `[search.rerank]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RerankConfig {
+    /// The ranking of a request that names none.
+    pub ranking: Ranking,
+    /// First-stage candidates re-scored (at least the request's k); 0 = the model's own.
+    pub candidates: usize,
+    /// Radius of the `neighbours` evidence; must be the ranker model's (checked at start-up).
+    pub neighbour_radius_m: f64,
+}
+
+impl Default for RerankConfig {
+    fn default() -> Self {
+        Self {
+            ranking: Ranking::Learned,
+            candidates: 0,
+            neighbour_radius_m: 25.0,
+        }
+    }
 }
 
 impl Default for SearchConfig {
@@ -67,6 +114,7 @@ impl Default for SearchConfig {
             max_k: 100,
             hnsw: HnswConfig::default(),
             alpha: AlphaConfig::default(),
+            rerank: RerankConfig::default(),
         }
     }
 }
@@ -87,6 +135,12 @@ impl SearchConfig {
         }
         if self.max_k == 0 {
             return Err("search.max_k must be positive".into());
+        }
+        let r = self.rerank.neighbour_radius_m;
+        if !(r.is_finite() && r >= 0.0) {
+            return Err(format!(
+                "search.rerank.neighbour_radius_m must be a distance in metres, got {r}"
+            ));
         }
         self.hnsw.validate()
     }

@@ -26,6 +26,8 @@ use super::explain::{ExplainError, ScoreBreakdown};
 use super::geo::{GeoEvidence, GeoPrior};
 use super::groups::{Groups, TermMaxima};
 use super::lexical::{LexicalIndex, LexicalQuery, TermCounts};
+use super::neighbours::SpatialGrid;
+use super::rerank::{RankBreakdown, RerankIndex, RerankTerms};
 use super::sketch::{self, Sketch};
 use super::structural::{self, StructuralIndex};
 use super::views::{ViewEvidence, ViewIndex, ViewQuery, ViewTerms};
@@ -42,6 +44,8 @@ pub enum EngineError {
     NonFinite,
     #[error(transparent)]
     Score(#[from] ExplainError),
+    #[error("the learned ranking needs a ranker model (models.ranker_dir)")]
+    NoRanker,
 }
 
 /// What a ranking reports about a place besides its score.
@@ -60,6 +64,8 @@ pub struct IndexedPlace {
     pub embedding: Vec<f32>,
     pub sp: SpFeatureMap,
     pub terms: TermCounts,
+    /// Terms only the re-ranker reads.
+    pub rerank: RerankTerms,
     /// Per frame, in capture order (empty when the frames are not known).
     pub views: ViewTerms,
 }
@@ -71,6 +77,7 @@ impl IndexedPlace {
             embedding,
             sp: SpFeatureMap::from_scene_graph(graph, labelled),
             terms: TermCounts::from_graph(graph, &lexical_options()),
+            rerank: RerankTerms::of(graph),
             views: ViewTerms::default(),
         }
     }
@@ -78,6 +85,7 @@ impl IndexedPlace {
     /// The place's frame graphs in capture order, for view-aligned matching.
     pub fn with_views(mut self, frames: &[SceneGraph]) -> Self {
         self.views = ViewTerms::from_graphs(frames, &lexical_options());
+        self.rerank = self.rerank.with_views(frames);
         self
     }
 }
@@ -94,9 +102,13 @@ pub struct EngineQuery {
     pub embedding: Vec<f32>,
     pub sp: SpFeatureMap,
     pub terms: TermCounts,
+    /// Terms only the re-ranker reads.
+    pub rerank: RerankTerms,
     /// Per query frame, in capture order (view evidence needs at least two).
     pub views: ViewTerms,
     pub alpha: f64,
+    /// Score with the paper's two-term fusion (λ = 0, no views) whatever the configuration.
+    pub paper: bool,
 }
 
 impl EngineQuery {
@@ -105,14 +117,23 @@ impl EngineQuery {
             embedding,
             sp: SpFeatureMap::from_scene_graph(graph, labelled),
             terms: TermCounts::from_graph(graph, &lexical_options()),
+            rerank: RerankTerms::of(graph),
             views: ViewTerms::default(),
             alpha,
+            paper: false,
         }
+    }
+
+    /// The paper's fusion for this query: `α·cosine + (1−α)·structural`.
+    pub fn paper(mut self) -> Self {
+        self.paper = true;
+        self
     }
 
     /// The query's frame graphs in capture order, for view-aligned matching.
     pub fn with_views(mut self, frames: &[SceneGraph]) -> Self {
         self.views = ViewTerms::from_graphs(frames, &lexical_options());
+        self.rerank = self.rerank.with_views(frames);
         self
     }
 }
@@ -133,6 +154,10 @@ pub struct Hit {
     pub breakdown: ScoreBreakdown,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub geo: Option<GeoEvidence>,
+    /// The learned re-ranker's score parts, when it ranked this hit (`score` is then its
+    /// `final` plus the geographic part).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rank: Option<RankBreakdown>,
 }
 
 /// What a search did, for timings and metrics.
@@ -162,15 +187,19 @@ pub struct EngineStats {
 }
 
 pub struct Engine {
-    config: SearchConfig,
+    pub(super) config: SearchConfig,
     labelled: bool,
-    metas: Vec<PlaceMeta>,
-    live: Vec<bool>,
-    by_id: HashMap<i64, usize>,
-    sp: Vec<SpFeatureMap>,
-    dense: DenseIndex,
-    lexical: LexicalIndex,
-    views: ViewIndex,
+    pub(super) metas: Vec<PlaceMeta>,
+    pub(super) live: Vec<bool>,
+    pub(super) by_id: HashMap<i64, usize>,
+    pub(super) sp: Vec<SpFeatureMap>,
+    pub(super) dense: DenseIndex,
+    pub(super) lexical: LexicalIndex,
+    pub(super) views: ViewIndex,
+    /// What only the re-ranker reads, counts only (scored on re-ranked candidates).
+    pub(super) rerank: RerankIndex,
+    /// The places' positions, for the re-ranker's neighbourhood evidence.
+    pub(super) grid: SpatialGrid,
     structural: StructuralIndex,
     groups: Groups,
     sketch: Sketch,
@@ -211,6 +240,8 @@ impl Engine {
         let dense = DenseIndex::new(dim, config.hnsw.clone(), capacity, config.candidates > 0);
         let views = ViewIndex::new(lexical_options(), config.max_views);
         let groups = Groups::new(dim, &config.hnsw);
+        let grid = SpatialGrid::new(config.rerank.neighbour_radius_m);
+        let rerank = RerankIndex::new(config.max_views);
         Self {
             config,
             labelled,
@@ -221,6 +252,8 @@ impl Engine {
             dense,
             lexical: LexicalIndex::new(lexical_options()),
             views,
+            rerank,
+            grid,
             structural: StructuralIndex::default(),
             groups,
             sketch: Sketch::new(dim),
@@ -247,6 +280,8 @@ impl Engine {
             }
             engine.lexical.insert(slot, &p.terms);
             engine.views.insert(slot, &p.views);
+            engine.rerank.insert(slot, &p.rerank);
+            engine.grid.insert(slot, p.meta.location);
             engine.structural.insert(slot, &p.sp);
             engine.metas.push(p.meta);
             engine.live.push(true);
@@ -303,6 +338,8 @@ impl Engine {
                     + meta
                     + self.lexical.bytes()
                     + self.views.bytes()
+                    + self.rerank.bytes()
+                    + self.grid.bytes()
                     + self.structural.bytes()
                     + self.groups.bytes()
                     + self.sketch.bytes()
@@ -336,6 +373,8 @@ impl Engine {
         self.maxima_stale = true;
         self.lexical.insert(slot, &place.terms);
         self.views.insert(slot, &place.views);
+        self.rerank.insert(slot, &place.rerank);
+        self.grid.insert(slot, place.meta.location);
         self.structural.insert(slot, &place.sp);
         self.by_id.insert(place.meta.id, slot);
         self.metas.push(place.meta);
@@ -360,6 +399,7 @@ impl Engine {
             self.live[slot] = false;
             self.lexical.remove(slot);
             self.views.remove(slot);
+            self.rerank.remove(slot);
             self.sp[slot] = SpFeatureMap::default();
             self.tombstones += 1;
         }
@@ -394,6 +434,8 @@ impl Engine {
         self.maxima_stale = true;
         self.lexical = self.lexical.compacted(&keep);
         self.views = self.views.compacted(&keep);
+        self.rerank = self.rerank.compacted(&keep);
+        self.grid = self.grid.compacted(&keep, |s| self.metas[s].location);
         self.structural = self.structural.compacted(&keep, &self.sp);
         self.metas = keep.iter().map(|&s| self.metas[s].clone()).collect();
         self.sp = keep
@@ -417,6 +459,7 @@ impl Engine {
         self.maxima_stale
             || self.lexical.is_dirty()
             || self.views.is_dirty()
+            || self.rerank.is_dirty()
             || self.sketch.stale(self.dense.len())
     }
 
@@ -431,6 +474,7 @@ impl Engine {
         }
         self.lexical.refresh();
         self.views.refresh();
+        self.rerank.refresh();
         self.maxima = Maxima {
             place: TermMaxima::build(self.lexical.postings(), &self.groups),
             views: self
@@ -456,11 +500,31 @@ impl Engine {
         Some(self.breakdown_with(query, &lq, &SpQuery::new(&query.sp), slot, cos))
     }
 
+    /// λ for this query.
+    fn lambda(&self, query: &EngineQuery) -> f64 {
+        if query.paper {
+            0.0
+        } else {
+            self.config.lexical_weight
+        }
+    }
+
+    /// μ for this query.
+    fn mu(&self, query: &EngineQuery) -> f64 {
+        if query.paper {
+            0.0
+        } else {
+            self.config.view_weight
+        }
+    }
+
     fn lexical_query(&self, query: &EngineQuery) -> LexicalQueries {
         let views = self.views.query(&query.views);
         LexicalQueries {
             place: self.lexical.query(&query.terms),
-            views: (self.config.view_weight > 0.0 && views.is_active()).then_some(views),
+            views: (self.mu(query) > 0.0 && views.is_active()).then_some(views),
+            lambda: self.lambda(query),
+            mu: self.mu(query),
         }
     }
 
@@ -473,13 +537,8 @@ impl Engine {
         semantic: f64,
     ) -> Result<ScoreBreakdown, EngineError> {
         let (lexical, views, structural) = self.sparse_scores(lq, spq, slot);
-        let mut breakdown = ScoreBreakdown::fused(
-            semantic,
-            lexical,
-            structural,
-            query.alpha,
-            self.config.lexical_weight,
-        )?;
+        let mut breakdown =
+            ScoreBreakdown::fused(semantic, lexical, structural, query.alpha, lq.lambda)?;
         breakdown.views = views;
         Ok(breakdown)
     }
@@ -491,12 +550,12 @@ impl Engine {
         spq: &SpQuery,
         slot: usize,
     ) -> (f64, Option<ViewEvidence>, f64) {
-        let (lexical, views) = if self.config.lexical_weight > 0.0 {
+        let (lexical, views) = if lq.lambda > 0.0 {
             let place = self.lexical.score(&lq.place, slot);
             match &lq.views {
                 Some(vq) => {
                     let evidence = ViewEvidence {
-                        weight: self.config.view_weight,
+                        weight: lq.mu,
                         place,
                         views: vq.len(),
                         mean: self.views.mean(vq, slot),
@@ -588,7 +647,7 @@ impl Engine {
             // Rounding: bounds are summed in another order than exact scores, and the
             // structural weights and term maxima are kept as f32 (maxima rounded up).
             let slack = 1e-9 + (1.0 - query.alpha) * structural::SLACK;
-            let semantic = query.alpha * (1.0 - self.config.lexical_weight);
+            let semantic = query.alpha * (1.0 - lq.lambda);
             let (sparse, entries) = self.group_bounds(query, &lq);
             bound_entries = entries;
             groups = sparse.len();
@@ -674,6 +733,7 @@ impl Engine {
                 score: s.score,
                 breakdown: s.breakdown,
                 geo: s.geo,
+                rank: None,
             })
             .collect();
         Ok((hits, stats))
@@ -684,15 +744,11 @@ impl Engine {
     /// many term maxima were summed.
     fn group_bounds(&self, query: &EngineQuery, lq: &LexicalQueries) -> (Vec<f64>, usize) {
         let alpha = query.alpha;
-        let lambda = self.config.lexical_weight;
+        let lambda = lq.lambda;
         let mut bounds = vec![0.0; self.groups.len()];
         let mut entries = 0;
         if lambda > 0.0 {
-            let mu = if lq.views.is_some() {
-                self.config.view_weight
-            } else {
-                0.0
-            };
+            let mu = if lq.views.is_some() { lq.mu } else { 0.0 };
             let place = alpha * lambda * (1.0 - mu);
             for &(id, qw) in lq.place.entries() {
                 entries += self.maxima.place.add(id as usize, place * qw, &mut bounds);
@@ -786,10 +842,13 @@ impl Ord for GroupBound {
     }
 }
 
-/// A query's lexical vectors: the merged graph's, and its views' when view evidence applies.
+/// A query's lexical vectors: the merged graph's, and its views' when view evidence applies;
+/// and the fusion's λ and μ for it.
 struct LexicalQueries {
     place: LexicalQuery,
     views: Option<ViewQuery>,
+    lambda: f64,
+    mu: f64,
 }
 
 /// The best `k` hits seen so far, as a min-heap on (score, then later slot first).

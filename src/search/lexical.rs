@@ -87,6 +87,12 @@ pub struct LexicalIndex {
     idf: Vec<f64>,
     /// Per term: `(slot, weight)` in slot order, valid when `!dirty`.
     postings: Vec<Vec<(u32, f64)>>,
+    /// Counts only: no weights or postings kept, a document's weights are computed from its
+    /// counts when it is scored (for evidence scored on a few candidates per query, such as
+    /// character n-grams, whose full weights would cost ~25 bytes per term and place).
+    lean: bool,
+    /// Lean indexes: per slot, the L2 norm of its tf·idf weights (0 for a removed slot).
+    norms: Vec<f64>,
     dirty: bool,
 }
 
@@ -94,6 +100,16 @@ impl LexicalIndex {
     pub fn new(options: TfidfOptions) -> Self {
         Self {
             options,
+            ..Self::default()
+        }
+    }
+
+    /// An index that keeps counts only (see the `lean` field): [`Self::score`] works, and
+    /// [`Self::postings`] is empty.
+    pub fn lean(options: TfidfOptions) -> Self {
+        Self {
+            options,
+            lean: true,
             ..Self::default()
         }
     }
@@ -149,6 +165,11 @@ impl LexicalIndex {
         self.dirty
     }
 
+    /// Whether `slot` holds a live document.
+    pub fn holds(&self, slot: usize) -> bool {
+        self.docs.get(slot).is_some_and(|d| d.live)
+    }
+
     /// Recomputes idf, document weights and postings if documents changed since last time.
     pub fn refresh(&mut self) {
         if !self.dirty {
@@ -160,6 +181,22 @@ impl LexicalIndex {
             .iter()
             .map(|&df| ((1.0 + n) / (1.0 + f64::from(df))).ln() + 1.0)
             .collect();
+        if self.lean {
+            let sublinear = self.options.sublinear_tf;
+            self.norms = self
+                .docs
+                .iter()
+                .map(|d| {
+                    d.counts
+                        .iter()
+                        .map(|&(id, c)| (tf(c, sublinear) * self.idf[id as usize]).powi(2))
+                        .sum::<f64>()
+                        .sqrt()
+                })
+                .collect();
+            self.dirty = false;
+            return;
+        }
         self.postings = vec![Vec::new(); self.df.len()];
         self.weights = Vec::with_capacity(self.docs.len());
         for (slot, doc) in self.docs.iter().enumerate() {
@@ -193,6 +230,9 @@ impl LexicalIndex {
 
     /// Cosine of the query and the document in `slot` (0 for a removed slot).
     pub fn score(&self, query: &LexicalQuery, slot: usize) -> f64 {
+        if self.lean {
+            return self.score_counts(query, slot);
+        }
         let (Some(doc), Some(table)) = (self.weights.get(slot), &query.table) else {
             return 0.0;
         };
@@ -202,6 +242,28 @@ impl LexicalIndex {
             sum += table.get(u64::from(id)) * w;
         }
         sum
+    }
+
+    /// [`Self::score`] of a lean index: the document's weights from its counts, then the
+    /// cosine (the same value as a full index's, within rounding).
+    fn score_counts(&self, query: &LexicalQuery, slot: usize) -> f64 {
+        let (Some(doc), Some(table), Some(&norm)) =
+            (self.docs.get(slot), &query.table, self.norms.get(slot))
+        else {
+            return 0.0;
+        };
+        if norm == 0.0 {
+            return 0.0;
+        }
+        let sublinear = self.options.sublinear_tf;
+        let mut sum = 0.0;
+        for &(id, count) in &doc.counts {
+            let q = table.get(u64::from(id));
+            if q != 0.0 {
+                sum += q * tf(count, sublinear) * self.idf[id as usize];
+            }
+        }
+        sum / norm
     }
 
     /// Per term id: `(slot, weight)` in slot order (fast mode's group maxima are built from
@@ -215,6 +277,7 @@ impl LexicalIndex {
     pub fn compacted(&self, keep: &[usize]) -> Self {
         let mut out = Self {
             options: self.options,
+            lean: self.lean,
             terms: self.terms.clone(),
             df: vec![0; self.df.len()],
             ..Self::default()
@@ -242,21 +305,29 @@ impl LexicalIndex {
         let weights: usize = self.weights.iter().map(|w| w.len() * 16).sum();
         let postings: usize = self.postings.iter().map(|p| p.len() * 16).sum();
         let terms: usize = self.terms.keys().map(|k| k.len() + 32).sum();
-        docs + weights + postings + terms + self.df.len() * 12
+        docs + weights + postings + terms + self.df.len() * 12 + self.norms.len() * 8
+    }
+}
+
+fn tf(count: u32, sublinear: bool) -> f64 {
+    if !sublinear {
+        return f64::from(count);
+    }
+    // Lean indexes weigh every matching term of every scored document: a logarithm each
+    // would cost more than the rest of the score. Counts are small; the table holds the
+    // same values `ln` gives.
+    static SUBLINEAR: std::sync::OnceLock<[f64; 64]> = std::sync::OnceLock::new();
+    let table = SUBLINEAR.get_or_init(|| std::array::from_fn(|c| 1.0 + (c as f64).ln()));
+    match table.get(count as usize) {
+        Some(&t) => t,
+        None => 1.0 + f64::from(count).ln(),
     }
 }
 
 fn weigh(counts: &[(u32, u32)], idf: &[f64], sublinear: bool) -> Vec<(u32, f64)> {
     let mut row: Vec<(u32, f64)> = counts
         .iter()
-        .map(|&(id, count)| {
-            let tf = if sublinear {
-                1.0 + f64::from(count).ln()
-            } else {
-                f64::from(count)
-            };
-            (id, tf * idf[id as usize])
-        })
+        .map(|&(id, count)| (id, tf(count, sublinear) * idf[id as usize]))
         .collect();
     let norm = row.iter().map(|&(_, w)| w * w).sum::<f64>().sqrt();
     if norm > 0.0 {
@@ -308,6 +379,37 @@ mod tests {
                 let merged = crate::graph::tfidf::sparse_dot(lq.entries(), &ix.weights[slot]);
                 assert_eq!(ix.score(&lq, slot).to_bits(), merged.to_bits());
             }
+        }
+    }
+
+    #[test]
+    fn a_lean_index_scores_as_a_full_one() {
+        let docs = [
+            "red brick church . gas station",
+            "white house . tree . tree",
+            "",
+            "gas station . red sign \"shell\"",
+        ];
+        for options in [TfidfOptions::default(), TfidfOptions::char_grams()] {
+            let (mut full, mut lean) = (LexicalIndex::new(options), LexicalIndex::lean(options));
+            for (slot, d) in docs.iter().enumerate() {
+                full.insert(slot, &TermCounts::from_text(d, &options));
+                lean.insert(slot, &TermCounts::from_text(d, &options));
+            }
+            lean.remove(1);
+            full.remove(1);
+            full.refresh();
+            lean.refresh();
+            assert!(lean.postings().is_empty());
+            for q in ["red church", "tree house station", "gas stations"] {
+                let counts = TermCounts::from_text(q, &options);
+                let (fq, lq) = (full.query(&counts), lean.query(&counts));
+                for slot in 0..docs.len() {
+                    let (a, b) = (full.score(&fq, slot), lean.score(&lq, slot));
+                    assert!((a - b).abs() < 1e-12, "{q} {slot}: {a} vs {b}");
+                }
+            }
+            assert!(lean.bytes() < full.bytes());
         }
     }
 

@@ -15,11 +15,13 @@ pub mod explain;
 pub mod geo;
 pub mod groups;
 pub mod lexical;
+pub mod neighbours;
+pub mod rerank;
 pub mod sketch;
 pub mod structural;
 pub mod views;
 
-pub use config::{SearchConfig, SearchMode};
+pub use config::{Ranking, RerankConfig, SearchConfig, SearchMode};
 pub use engine::{Engine, EngineError, EngineQuery, Hit, IndexedPlace, PlaceMeta, SearchFilter};
 pub use explain::{
     Correspondence, EdgeMatch, EdgeRef, ExplainError, ExplainOptions, Explanation, NodeRef,

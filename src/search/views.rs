@@ -88,6 +88,8 @@ pub struct ViewIndex {
     options: TfidfOptions,
     max_views: usize,
     positions: Vec<LexicalIndex>,
+    /// Positions keep counts only ([`LexicalIndex::lean`]).
+    lean: bool,
 }
 
 impl ViewIndex {
@@ -97,6 +99,15 @@ impl ViewIndex {
             options,
             max_views,
             positions: Vec::new(),
+            lean: false,
+        }
+    }
+
+    /// A view index whose positions keep counts only: scores, no postings.
+    pub fn lean(options: TfidfOptions, max_views: usize) -> Self {
+        Self {
+            lean: true,
+            ..Self::new(options, max_views)
         }
     }
 
@@ -105,7 +116,11 @@ impl ViewIndex {
         self.remove(slot);
         for (i, terms) in views.0.iter().take(self.max_views).enumerate() {
             if self.positions.len() <= i {
-                self.positions.push(LexicalIndex::new(self.options));
+                self.positions.push(if self.lean {
+                    LexicalIndex::lean(self.options)
+                } else {
+                    LexicalIndex::new(self.options)
+                });
             }
             self.positions[i].insert(slot, terms);
         }
@@ -168,6 +183,11 @@ impl ViewIndex {
         mean
     }
 
+    /// How many views the place in `slot` has (positions holding a document for it).
+    pub fn count(&self, slot: usize) -> usize {
+        self.positions.iter().take_while(|p| p.holds(slot)).count()
+    }
+
     /// The per-position indexes.
     pub fn indexes(&self) -> &[LexicalIndex] {
         &self.positions
@@ -187,6 +207,7 @@ impl ViewIndex {
             options: self.options,
             max_views: self.max_views,
             positions: self.positions.iter().map(|p| p.compacted(keep)).collect(),
+            lean: self.lean,
         }
     }
 

@@ -7,7 +7,8 @@ use utoipa::{IntoParams, ToSchema};
 use crate::graph::SceneGraph;
 use crate::graph::stats::GraphStats;
 use crate::search::alpha::AlphaChoice;
-use crate::search::{GeoEvidence, GeoPrior, ScoreBreakdown, SearchMode};
+use crate::search::rerank::RankBreakdown;
+use crate::search::{GeoEvidence, GeoPrior, Ranking, ScoreBreakdown, SearchMode};
 use crate::traversal::Location;
 
 /// One frame: exactly one of `image` (base64 or a `data:` URI), `image_url`, `description`
@@ -137,6 +138,11 @@ pub struct QueryIn {
     #[serde(default)]
     #[schema(value_type = Option<String>)]
     pub mode: Option<SearchMode>,
+    /// `learned` (the first stage's candidates re-scored by the trained linear model over
+    /// named evidence), `fusion` (the first stage alone) or `paper` (`α·cosine + (1−α)·kernel`,
+    /// with `alpha_strategy` and `alpha`); default from `search.rerank.ranking`.
+    #[serde(default)]
+    pub ranking: Option<Ranking>,
     #[serde(default)]
     pub geo: Option<GeoPrior>,
     #[serde(default)]
@@ -157,7 +163,8 @@ pub struct CandidateOut {
     pub traversal: String,
     #[schema(value_type = LocationSchema)]
     pub location: Location,
-    /// The ranking score: `breakdown.final` plus the geographic part, if any.
+    /// The ranking score: `ranking.final` (learned ranking) or `breakdown.final` (fusions),
+    /// plus the geographic part, if any.
     pub score: f64,
     /// Cosine of the learned graph embeddings.
     pub semantic: f64,
@@ -168,8 +175,14 @@ pub struct CandidateOut {
     pub alpha: f64,
     /// `GET /explain/{match_id}` explains this candidate.
     pub match_id: String,
+    /// The first stage's fused score and its parts.
     #[schema(value_type = Object)]
     pub breakdown: ScoreBreakdown,
+    /// The learned ranking's score as named parts (`weight · value` each), adding up to
+    /// its `final`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Object>)]
+    pub ranking: Option<RankBreakdown>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub geo: Option<GeoEvidence>,
     /// The strongest node correspondences (query phrase ↔ place phrase).
@@ -194,9 +207,11 @@ pub struct QueryOut {
     pub query_graph: SceneGraph,
     #[schema(value_type = Object)]
     pub alpha: AlphaChoice,
-    /// `exact` or `fast` (what was actually done).
+    /// `exact` or `fast` (what the first stage actually did).
     pub mode: String,
-    /// Places scored exactly.
+    /// `learned`, `fusion` or `paper`.
+    pub ranking: String,
+    /// Places scored exactly by the first stage.
     pub scored: usize,
     pub timings: Timings,
 }

@@ -88,6 +88,8 @@ pub struct ModelsConfig {
     pub encoder_sessions: usize,
     /// The trained GAT checkpoint.
     pub gat_dir: PathBuf,
+    /// The learned re-ranker (`ranker.json`, from `t2g train-ranker`).
+    pub ranker_dir: PathBuf,
     /// Phrases kept in memory (each 384 floats); all are also kept in SQLite.
     pub phrase_cache_capacity: usize,
     /// Phrases whose GAT first-layer row is kept in memory (each 1032 floats, ~4 KB): most of
@@ -103,6 +105,7 @@ impl Default for ModelsConfig {
             encoder_threads: 1,
             encoder_sessions: 0,
             gat_dir: PathBuf::from("models/gat"),
+            ranker_dir: PathBuf::from("models/ranker"),
             phrase_cache_capacity: 200_000,
             gat_row_cache_capacity: 20_000,
         }

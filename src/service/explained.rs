@@ -25,6 +25,7 @@ use super::query::MatchExplanation;
 use crate::graph::{Node, SceneGraph};
 use crate::search::alpha::AlphaChoice;
 use crate::search::dense::{dot, dot_each};
+use crate::search::rerank::RankBreakdown;
 use crate::search::{ExplainOptions, Hit, PlaceMeta, ScoreBreakdown, explain};
 use crate::store::Store;
 
@@ -163,6 +164,9 @@ pub struct MatchSeed {
     pub alpha: AlphaChoice,
     /// The candidate's score parts as ranked (the index may have changed since).
     pub score: ScoreBreakdown,
+    /// The learned ranking's parts, when it ranked the candidate.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ranking: Option<RankBreakdown>,
     /// The phrase encoder whose vectors gave the node similarities.
     pub encoder: String,
 }
@@ -173,6 +177,8 @@ pub struct MatchSeedRef<'a> {
     pub place: &'a PlaceMeta,
     pub alpha: &'a AlphaChoice,
     pub score: ScoreBreakdown,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ranking: Option<&'a RankBreakdown>,
     pub encoder: &'a str,
 }
 
@@ -272,6 +278,7 @@ impl Service {
                 alpha: hit.breakdown.alpha,
                 match_id: match_id.clone(),
                 breakdown: hit.breakdown,
+                ranking: hit.rank.clone(),
                 geo: hit.geo,
                 matched_nodes,
             });
@@ -281,6 +288,7 @@ impl Service {
                 rank: rank + 1,
                 place: hit.meta,
                 score: hit.breakdown,
+                ranking: hit.rank,
                 graph,
             }));
         }
@@ -308,6 +316,7 @@ impl Service {
                     place: m.place.clone(),
                     alpha: m.query.alpha.clone(),
                     score: m.score,
+                    ranking: m.ranking.clone(),
                     encoder: m.query.encoder.clone(),
                 },
                 query_graph: m.query.graph.clone(),
@@ -425,13 +434,25 @@ impl Service {
                 _ => 0.0,
             }
         };
-        let explanation = explain(
+        let mut explanation = explain(
             &inputs.query_graph,
             &inputs.place_graph,
             inputs.seed.score,
             &similarity,
             &ExplainOptions::default(),
         );
+        if let Some(r) = &inputs.seed.ranking {
+            explanation.summary = format!(
+                "{} {} (The first stage's fused score, which chose the candidates, is {:.3}.)",
+                explanation
+                    .summary
+                    .split(" Score ")
+                    .next()
+                    .unwrap_or_default(),
+                r.sentence(),
+                inputs.seed.score.final_score
+            );
+        }
         Ok(MatchExplanation {
             match_id: inputs.match_id,
             query_id: inputs.query_id,
@@ -439,6 +460,7 @@ impl Service {
             place: inputs.seed.place,
             alpha: inputs.seed.alpha,
             explanation,
+            ranking: inputs.seed.ranking,
             query_graph: inputs.query_graph,
             place_graph: inputs.place_graph,
         })
@@ -626,6 +648,7 @@ mod tests {
             place: &place,
             alpha: &alpha,
             score,
+            ranking: None,
             encoder: "enc",
         })
         .unwrap();
@@ -633,6 +656,7 @@ mod tests {
             place: place.clone(),
             alpha: alpha.clone(),
             score,
+            ranking: None,
             encoder: "enc".into(),
         };
         assert_eq!(written, serde_json::to_value(&owned).unwrap());

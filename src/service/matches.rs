@@ -22,6 +22,7 @@ use super::explained::{MatchSeedRef, PlaceGraph};
 use super::query::MatchExplanation;
 use crate::graph::SceneGraph;
 use crate::search::alpha::AlphaChoice;
+use crate::search::rerank::RankBreakdown;
 use crate::search::{PlaceMeta, ScoreBreakdown};
 use crate::store::{
     JsonText, MATCH_GRAPH_SLACK_MS, MatchGraph, NewMatch, NewQuery, Store, StoreError, now_ms,
@@ -63,6 +64,8 @@ pub struct RecentMatch {
     pub rank: usize,
     pub place: PlaceMeta,
     pub score: ScoreBreakdown,
+    /// The learned ranking's parts, when it ranked this candidate.
+    pub ranking: Option<RankBreakdown>,
     /// The place graph the query saw (`None`: the place was deleted before it was read).
     pub graph: Option<Arc<PlaceGraph>>,
 }
@@ -261,6 +264,7 @@ fn rows(
                 place: &m.place,
                 alpha: &query.alpha,
                 score: m.score,
+                ranking: m.ranking.as_ref(),
                 encoder: &query.encoder,
             };
             NewMatch {

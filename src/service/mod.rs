@@ -115,7 +115,12 @@ impl Service {
         let this = self.clone();
         let handle = tokio::runtime::Handle::current();
         let models = tokio::task::spawn_blocking(move || {
-            Models::load(&this.config.models, this.store.clone(), handle)
+            Models::load(
+                &this.config.models,
+                &this.config.search,
+                this.store.clone(),
+                handle,
+            )
         })
         .await??;
         let engine = index::rebuild(self, &models).await?;

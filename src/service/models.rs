@@ -16,6 +16,8 @@ use crate::encode::gat::{
 };
 use crate::encode::{CachedEncoder, EncodeError, OnnxOptions, OnnxPhraseEncoder, PhraseEncoder};
 use crate::graph::SceneGraph;
+use crate::search::rerank::RankerModel;
+use crate::search::{Ranking, SearchConfig};
 use crate::service::config::ModelsConfig;
 use crate::store::Store;
 
@@ -87,6 +89,33 @@ impl PhraseEncoder for StoreBackedEncoder {
 
 pub type Features = EncoderFeatures<CachedEncoder<StoreBackedEncoder>>;
 
+/// The re-ranker of `models.ranker_dir`: required when the default ranking is the learned
+/// one, optional otherwise; its neighbourhood radius must be the index's.
+fn load_ranker(
+    config: &ModelsConfig,
+    search: &SearchConfig,
+) -> anyhow::Result<Option<RankerModel>> {
+    let path = config.ranker_dir.join("ranker.json");
+    if !path.exists() && search.rerank.ranking != Ranking::Learned {
+        tracing::warn!(path = %path.display(), "no ranker model: requests may not ask for the learned ranking");
+        return Ok(None);
+    }
+    let model = RankerModel::load(&path).with_context(|| {
+        format!(
+            "the learned ranking (search.rerank.ranking = \"learned\") needs {} (t2g train-ranker)",
+            path.display()
+        )
+    })?;
+    anyhow::ensure!(
+        model.neighbour_radius_m == search.rerank.neighbour_radius_m,
+        "{} was trained with neighbour_radius_m = {}, but search.rerank.neighbour_radius_m = {}",
+        path.display(),
+        model.neighbour_radius_m,
+        search.rerank.neighbour_radius_m
+    );
+    Ok(Some(model))
+}
+
 pub struct Models {
     pub features: Features,
     pub gat: GatEncoder,
@@ -96,11 +125,20 @@ pub struct Models {
     pub first_layer: FirstLayerCache,
     /// Keys stored embeddings: the encoder id and a digest of the GAT weights.
     pub model_id: String,
+    /// The learned re-ranker (`None` when `models.ranker_dir` holds none and the configured
+    /// ranking does not need it).
+    pub ranker: Option<RankerModel>,
 }
 
 impl Models {
     /// Loads both models; fails with one clear error naming the missing or bad file.
-    pub fn load(config: &ModelsConfig, store: Store, handle: Handle) -> anyhow::Result<Self> {
+    pub fn load(
+        config: &ModelsConfig,
+        search: &SearchConfig,
+        store: Store,
+        handle: Handle,
+    ) -> anyhow::Result<Self> {
+        let ranker = load_ranker(config, search)?;
         let sessions = match config.encoder_sessions {
             0 => std::thread::available_parallelism().map_or(2, |n| n.get()),
             n => n,
@@ -136,6 +174,7 @@ impl Models {
             inference,
             first_layer: FirstLayerCache::new(config.gat_row_cache_capacity),
             model_id,
+            ranker,
         })
     }
 

@@ -15,7 +15,8 @@ use super::matches::RecentQuery;
 use crate::graph::SceneGraph;
 use crate::graph::stats::stats;
 use crate::search::alpha::{AlphaChoice, AlphaStrategy};
-use crate::search::{EngineQuery, Explanation, Hit, PlaceMeta, SearchFilter, SearchMode};
+use crate::search::rerank::RankBreakdown;
+use crate::search::{EngineQuery, Explanation, Hit, PlaceMeta, Ranking, SearchFilter, SearchMode};
 
 /// Candidates returned when a query names no `k`.
 pub const DEFAULT_K: usize = 10;
@@ -32,6 +33,10 @@ pub struct MatchExplanation {
     pub alpha: AlphaChoice,
     #[schema(value_type = Object)]
     pub explanation: Explanation,
+    /// The learned ranking's score parts, when it ranked this match (its summary says so).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Object>)]
+    pub ranking: Option<RankBreakdown>,
     #[schema(value_type = Object)]
     pub query_graph: SceneGraph,
     #[schema(value_type = Object)]
@@ -83,6 +88,13 @@ impl Service {
             geo.validate().map_err(ServiceError::Invalid)?;
         }
         let mode = input.mode.unwrap_or(self.config.search.mode);
+        let ranking = input.ranking.unwrap_or(self.config.search.rerank.ranking);
+        if ranking == Ranking::Learned && self.loaded()?.models.ranker.is_none() {
+            return Err(ServiceError::Invalid(format!(
+                "ranking: \"learned\" needs a ranker model in {} (models.ranker_dir); this service has none",
+                self.config.models.ranker_dir.display()
+            )));
+        }
 
         let mut frame_timings = FrameTimings::default();
         let parse_started = Instant::now();
@@ -150,6 +162,7 @@ impl Service {
                     for_cpu.alpha.alpha,
                     k,
                     mode,
+                    ranking,
                     &filter,
                 )?;
                 let ranked = s.rank_matches(&for_cpu, std::mem::take(&mut scored.hits))?;
@@ -181,6 +194,7 @@ impl Service {
             query_graph,
             alpha: choice,
             mode: scored.mode.to_owned(),
+            ranking: ranking.as_str().to_owned(),
             scored: scored.scored,
             timings,
         })
@@ -197,6 +211,7 @@ impl Service {
         alpha: f64,
         k: usize,
         mode: SearchMode,
+        ranking: Ranking,
         filter: &SearchFilter,
     ) -> Result<Scored, ServiceError> {
         let loaded = self.loaded()?;
@@ -224,11 +239,21 @@ impl Service {
             .engine
             .read()
             .map_err(|_| ServiceError::Internal("index lock poisoned".into()))?;
-        let (hits, stats) = engine.search(&query, k, mode, filter)?;
+        let ranked = engine.rank(
+            &query,
+            k,
+            mode,
+            filter,
+            ranking,
+            loaded.models.ranker.as_ref(),
+            self.config.search.rerank.candidates,
+        )?;
+        metrics::histogram!("t2g_query_stage_seconds", "stage" => "rerank")
+            .record(ranked.rerank_ms / 1e3);
         Ok(Scored {
-            hits,
-            mode: stats.mode,
-            scored: stats.scored,
+            hits: ranked.hits,
+            mode: ranked.stats.mode,
+            scored: ranked.stats.scored,
             encode_ms,
             search_ms: ms(started),
         })

@@ -11,7 +11,7 @@ use std::f64::consts::PI;
 use serde::{Deserialize, Serialize};
 
 use super::{Store, StoreError};
-use crate::eval::geo::{EARTH_RADIUS_M, haversine_m};
+use crate::geo::{EARTH_RADIUS_M, haversine_m};
 use crate::traversal::Location;
 
 /// Which places to list.

@@ -7,6 +7,7 @@
 
 mod batches;
 mod corpus;
+pub mod ranker;
 mod validation;
 
 use std::collections::BTreeMap;

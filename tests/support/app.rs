@@ -31,6 +31,7 @@ pub fn test_config(data_dir: &Path) -> Config {
     config.server.data_dir = data_dir.to_path_buf();
     config.models.encoder_dir = project_path("models/encoder");
     config.models.gat_dir = project_path("models/gat");
+    config.models.ranker_dir = project_path("models/ranker");
     config.models.encoder_threads = 1;
     config.retention.prune_interval_s = 3600;
     config

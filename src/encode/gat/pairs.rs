@@ -12,7 +12,7 @@
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
-use crate::eval::geo::{EARTH_RADIUS_M, haversine_m};
+use crate::geo::{EARTH_RADIUS_M, haversine_m};
 use crate::traversal::{Location, PlaceRecord};
 
 /// SHA-256 (hex) of training data, for [`super::TrainingMeta::data_hash`].

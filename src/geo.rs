@@ -1,4 +1,4 @@
-//! Great-circle distances for localisation radii.
+//! Great-circle distances: localisation radii, geographic filters, neighbouring places.
 
 use crate::traversal::Location;
 
