@@ -128,11 +128,9 @@ fn split(
 }
 
 fn of_shape(split: &Split, shape: Shape) -> Vec<&Candidates> {
-    let only = std::env::var("T2G_EXP_SETS").unwrap_or_default();
     split
         .sets
         .iter()
-        .filter(|(name, _)| only.is_empty() || name.contains(&only))
         .flat_map(|(_, c)| c.iter())
         .filter(|c| c.shape == shape)
         .collect()
@@ -280,7 +278,7 @@ pub fn run_train_ranker(args: TrainRankerArgs, config: &Config) -> anyhow::Resul
         "queries": args.queries.iter().map(|p| file_entry(p)).collect::<anyhow::Result<Vec<_>>>()?,
         "select_database": file_entry(&args.select_database)?,
         "select_queries": args.select_queries.iter().map(|p| file_entry(p)).collect::<anyhow::Result<Vec<_>>>()?,
-        "gat": args.model.display().to_string(),
+        "gat": file_entry(&args.model.join("model.safetensors"))?,
         "l2": {"views": views_l2, "single": single_l2},
         "selection_mean_recall": {
             "views": {"r1": chosen[&Shape::Views].2, "r5": chosen[&Shape::Views].3},
