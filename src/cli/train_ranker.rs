@@ -42,7 +42,11 @@ pub struct TrainRankerArgs {
     #[arg(long, default_value_t = 100)]
     candidates: usize,
     /// L2 strengths tried.
-    #[arg(long, value_delimiter = ',', default_value = "0.0001,0.001,0.01,0.1")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "0.00001,0.0001,0.001,0.01"
+    )]
     l2: Vec<f64>,
     /// GAT checkpoint directory.
     #[arg(long, default_value = "models/gat")]
