@@ -387,38 +387,57 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
         baseline_rows.push(baseline);
     }
 
-    // The rankings a request may name instead, and the first stage's α strategies.
-    for (ranking, name) in [(Ranking::Fusion, "fusion"), (Ranking::Paper, "paper")] {
-        let run = run_queries(
-            serving.with(ranking),
-            &queries,
-            &gat_q,
-            &default_strategy,
-            max_k,
-            mode,
-        )?;
-        served_rows.push(served_row(
-            name,
-            RowKind::Served,
-            default_name,
-            &run,
-            &truth,
-        ));
+    // The rankings a request may name instead, and the first stage's α strategies. The
+    // `fusion` row is the default strategy's fusion run: computed once when it is selected.
+    let fusion_runs = strategies
+        .iter()
+        .map(|strategy| {
+            run_queries(
+                serving.with(Ranking::Fusion),
+                &queries,
+                &gat_q,
+                strategy,
+                max_k,
+                mode,
+            )
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let default_at = strategies
+        .iter()
+        .position(|s| s.name() == default_strategy.name());
+    let fusion_other = default_at
+        .is_none()
+        .then(|| {
+            run_queries(
+                serving.with(Ranking::Fusion),
+                &queries,
+                &gat_q,
+                &default_strategy,
+                max_k,
+                mode,
+            )
+        })
+        .transpose()?;
+    let paper = run_queries(
+        serving.with(Ranking::Paper),
+        &queries,
+        &gat_q,
+        &default_strategy,
+        max_k,
+        mode,
+    )?;
+    let fusion = default_at
+        .map_or(fusion_other.as_ref(), |i| fusion_runs.get(i))
+        .context("no fusion run of the default α strategy")?;
+    for (name, run) in [("fusion", fusion), ("paper", &paper)] {
+        served_rows.push(served_row(name, RowKind::Served, default_name, run, &truth));
     }
-    for strategy in &strategies {
-        let run = run_queries(
-            serving.with(Ranking::Fusion),
-            &queries,
-            &gat_q,
-            strategy,
-            max_k,
-            mode,
-        )?;
+    for (strategy, run) in strategies.iter().zip(&fusion_runs) {
         served_rows.push(served_row(
             &format!("fusion {}", strategy.name()),
             RowKind::Served,
             strategy.name(),
-            &run,
+            run,
             &truth,
         ));
     }
