@@ -22,12 +22,22 @@ fn models_dir() -> PathBuf {
     dir
 }
 
-/// One encoder for the whole test binary (a session takes ~0.5 s to build).
+/// The reference-precision model (`model.onnx`: int8 weights, fp32 compute), whose vectors
+/// the Python reference fixes; one for the whole test binary (a session takes ~0.5 s).
 fn encoder() -> &'static OnnxPhraseEncoder {
     static ENCODER: OnceLock<OnnxPhraseEncoder> = OnceLock::new();
     ENCODER.get_or_init(|| {
+        OnnxPhraseEncoder::load_reference(&models_dir(), 2)
+            .unwrap_or_else(|e| panic!("loading the reference encoder failed: {e}"))
+    })
+}
+
+/// The served model (the manifest's `model`: `model-dq8.onnx`, int8 matmuls).
+fn served() -> &'static OnnxPhraseEncoder {
+    static ENCODER: OnceLock<OnnxPhraseEncoder> = OnceLock::new();
+    ENCODER.get_or_init(|| {
         OnnxPhraseEncoder::load(&models_dir(), None, 2)
-            .unwrap_or_else(|e| panic!("loading the encoder failed: {e}"))
+            .unwrap_or_else(|e| panic!("loading the served encoder failed: {e}"))
     })
 }
 
@@ -63,6 +73,84 @@ fn id_and_dim() {
     assert_eq!(e.id(), "all-MiniLM-L6-v2-int8");
     assert_eq!(e.dim(), MINILM_DIM);
     assert_eq!(e.encode(&[]).unwrap(), Vec::<Vec<f32>>::new());
+    let s = served();
+    assert_eq!(s.id(), "all-MiniLM-L6-v2-dq8");
+    assert!(
+        s.model_path().ends_with("model-dq8.onnx"),
+        "{:?}",
+        s.model_path()
+    );
+    assert_eq!(s.dim(), MINILM_DIM);
+}
+
+/// The served int8-matmul model against the reference: close, not equal. The bound is loose
+/// on purpose: activations are quantised per call, and the CPU's integer kernel (VNNI or AVX2)
+/// only changes float rounding after exact integer sums (7-bit weights). What matters is
+/// retrieval, held by `served_model_keeps_retrieval_quality`.
+#[test]
+fn served_model_stays_close_to_the_reference() {
+    let r = reference();
+    let phrases: Vec<&str> = r.items.iter().map(|i| i.phrase.as_str()).collect();
+    let vectors = served().encode(&phrases).unwrap();
+    let cosines: Vec<f32> = vectors
+        .iter()
+        .zip(&r.items)
+        .map(|(v, i)| cosine(v, &i.vector))
+        .collect();
+    let min = cosines.iter().copied().fold(1.0, f32::min);
+    let mean = cosines.iter().sum::<f32>() / cosines.len() as f32;
+    println!("served vs reference: min cosine {min:.5}, mean {mean:.5}");
+    assert!(min > 0.95, "{cosines:?}");
+    assert!(mean > 0.98, "{cosines:?}");
+}
+
+/// Dynamic quantisation scales a call's activations by its whole batch, so the served model
+/// runs each phrase alone: a phrase's vector is the same whatever it is encoded with.
+#[test]
+fn served_vectors_do_not_depend_on_the_batch() {
+    let s = served();
+    let alone = s.encode_one("green bench").unwrap();
+    let long = "a very long description of an old stone church with a tall clock tower";
+    let batch = s.encode(&[long, "green bench", "left of"]).unwrap();
+    assert_eq!(alone, batch[1]);
+}
+
+/// Recall@K of ranking the validation places by the mean of their node-phrase vectors.
+fn mean_phrase_recall(encoder: &OnnxPhraseEncoder) -> (f64, f64) {
+    use t2g::encode::gat::EncoderFeatures;
+    use t2g::eval::methods::{embedding_scores, mean_phrase_embeddings};
+    use t2g::eval::recall::{GroundTruth, recall_at_k, top_k};
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/street360loc");
+    let builder = t2g::place::PlaceBuilder::from_config(&t2g::config::Config::default()).unwrap();
+    let side = |name: &str| {
+        let path = data.join(name);
+        assert!(path.is_file(), "this test needs {}", path.display());
+        t2g::eval::dataset::Side::load(&path, &builder).unwrap()
+    };
+    let (database, queries) = (side("val-database.jsonl"), side("val-queries.jsonl"));
+    let features = EncoderFeatures(CachedEncoder::new(encoder, 100_000));
+    let db = mean_phrase_embeddings(&database.graphs, &features).unwrap();
+    let q = mean_phrase_embeddings(&queries.graphs, &features).unwrap();
+    let rankings: Vec<Vec<usize>> = embedding_scores(&db, &q)
+        .iter()
+        .map(|row| top_k(row, 5))
+        .collect();
+    let truth = GroundTruth::new(&database.locations(), &queries.locations(), 25.0);
+    let r = recall_at_k(&rankings, &truth, &[1, 5]);
+    (r.recall[&1], r.recall[&5])
+}
+
+/// The speed-up may not cost retrieval: on the 500 validation queries (4 frames), ranking by
+/// mean phrase vectors with the served model stays within 1.5 points of the reference model
+/// at R@1 and R@5 (measured: see the encoder section of docs/benchmarks.md). The GAT is
+/// trained on the served model's vectors; `t2g eval` holds the served ranking's recall.
+#[test]
+fn served_model_keeps_retrieval_quality() {
+    let (ref1, ref5) = mean_phrase_recall(encoder());
+    let (s1, s5) = mean_phrase_recall(served());
+    println!("mean-phrase R@1/R@5: reference {ref1:.1}/{ref5:.1}, served {s1:.1}/{s5:.1}");
+    assert!(s1 >= ref1 - 1.5, "R@1 {s1:.1} vs reference {ref1:.1}");
+    assert!(s5 >= ref5 - 1.5, "R@5 {s5:.1} vs reference {ref5:.1}");
 }
 
 #[test]

@@ -193,7 +193,7 @@ async fn import_query_explain_and_reimport() {
     let stored = app
         .service
         .store
-        .phrase_vectors("all-MiniLM-L6-v2-int8", &phrases)
+        .phrase_vectors(t2g::encode::DEFAULT_ENCODER_ID, &phrases)
         .await
         .expect("phrase table");
     assert_eq!(stored.len(), phrases.len(), "{phrases:?}");

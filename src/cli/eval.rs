@@ -165,6 +165,7 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
     add(baseline, "sp-kernel", "constant 0.0", None, &sp);
 
     let encoder = OnnxPhraseEncoder::load(&args.encoder_dir, None, 2)?;
+    let encoder_model = encoder.model_path().to_path_buf();
     let features = EncoderFeatures(CachedEncoder::new(encoder, 1_000_000));
     let mean_db = mean_phrase_embeddings(&database.graphs, &features)?;
     let mean_q = mean_phrase_embeddings(&queries.graphs, &features)?;
@@ -552,7 +553,7 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
             ("gat_weights", &args.model.join("model.safetensors")),
             ("gat_config", &args.model.join("config.json")),
             ("ranker", args.ranker.as_path()),
-            ("encoder_model", &args.encoder_dir.join("model.onnx")),
+            ("encoder_model", encoder_model.as_path()),
             (
                 "encoder_tokenizer",
                 &args.encoder_dir.join("tokenizer.json"),

@@ -16,7 +16,7 @@ pub use cache::{CacheStats, CachedEncoder};
 pub use error::EncodeError;
 pub use onnx::{
     DEFAULT_DISABLED_OPTIMIZERS, DEFAULT_ENCODER_ID, DEFAULT_MODELS_DIR, DEFAULT_ORT_LIBRARY,
-    MINILM_DIM, ORT_DYLIB_ENV, OnnxOptions, OnnxPhraseEncoder,
+    MINILM_DIM, ORT_DYLIB_ENV, OnnxOptions, OnnxPhraseEncoder, REFERENCE_ENCODER_ID,
 };
 pub use phrase::PhraseEncoder;
 

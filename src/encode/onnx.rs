@@ -39,8 +39,31 @@
 //! a saved ONNX Runtime-optimised model (load time only), memory pattern or arena off, fusing
 //! attention into `com.microsoft.Attention`, `BiasGelu` fusion, packing all phrases of a batch
 //! into one sequence with a block-diagonal mask, two single-threaded sessions in parallel instead
-//! of two intra-op threads. Dynamic int8 quantisation (`MatMulInteger`) runs 2.5× faster but moves
-//! vectors by up to 0.09 (cosine 0.87 to the reference): far outside the parity tolerance.
+//! of two intra-op threads.
+//!
+//! # The served model: int8 matmuls
+//!
+//! All of the above is the reference path (`model.onnx`, [`OnnxPhraseEncoder::load_reference`]),
+//! which the Python parity fixture pins. What the service runs is the manifest's `model`,
+//! `model-dq8.onnx` (`scripts/quantize_onnx.py`, made by `scripts/setup-models.sh`): the
+//! weight matmuls become `MatMulInteger` on int8 weights quantised per output channel, with
+//! the activations quantised per call, so ONNX Runtime runs integer dot products (VNNI, or
+//! AVX2 `vpmaddubsw`) on a quarter of the weight bytes. Weights keep 7 bits, so that no
+//! AVX2 16-bit pair sum can saturate: the integer sums are exact on every CPU.
+//!
+//! - **One phrase per run.** A call's activations share one quantisation scale, so in a batch
+//!   a phrase's vector would depend on its neighbours (cosine down to 0.978 to the same phrase
+//!   alone). The manifest's `one_phrase_per_run` lists the model, and each phrase runs alone:
+//!   its vector depends on nothing else (tested).
+//! - **Cost** (one thread, Intel Xeon 2 cores, contended): 6 novel phrases 9.2 ms in 6 runs,
+//!   against 21.2 ms for the reference in one batch; 2.2 ms for one phrase.
+//! - **Quality**: cosine to the reference 0.967 at worst, 0.989 on average over the parity
+//!   fixture's phrases; ranking validation places by mean phrase vectors gives R@1/R@5
+//!   29.2/60.6 against the reference's 29.0/59.4 (`tests/phrase_encoder.rs`). The GAT is
+//!   trained on these vectors (its checkpoint names `all-MiniLM-L6-v2-dq8`).
+//!
+//! Measured before and not kept: quantising per tensor (cosine 0.97 on average, 0.93 at
+//! worst), which is what an earlier trial of dynamic int8 used (cosine 0.87 there).
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -60,8 +83,12 @@ pub const DEFAULT_MODELS_DIR: &str = "models/encoder";
 pub const DEFAULT_ORT_LIBRARY: &str = "libonnxruntime.so.1.32.0";
 /// Environment variable that overrides the ONNX Runtime library path.
 pub const ORT_DYLIB_ENV: &str = "ORT_DYLIB_PATH";
-/// The id of the installed encoder when `manifest.json` does not name one.
-pub const DEFAULT_ENCODER_ID: &str = "all-MiniLM-L6-v2-int8";
+/// The id of the served model `scripts/setup-models.sh` installs (`model-dq8.onnx`, int8
+/// matmuls), which the shipped GAT is trained on.
+pub const DEFAULT_ENCODER_ID: &str = "all-MiniLM-L6-v2-dq8";
+/// The id of `model.onnx` (int8 weights, fp32 compute), the reference precision; also the id
+/// when an older `manifest.json` names none.
+pub const REFERENCE_ENCODER_ID: &str = "all-MiniLM-L6-v2-int8";
 /// all-MiniLM-L6-v2's embedding size.
 pub const MINILM_DIM: usize = 384;
 
@@ -132,6 +159,15 @@ impl Default for OnnxOptions {
 #[derive(Debug, Default, serde::Deserialize)]
 struct Manifest {
     encoder_id: Option<String>,
+    /// The id of each model file the directory holds (the served one and the reference).
+    #[serde(default)]
+    encoder_ids: std::collections::BTreeMap<String, String>,
+    /// The reference-precision model (`model.onnx`), for parity checks.
+    reference_model: Option<String>,
+    /// Model files that must run one phrase per call: dynamic quantisation scales a call's
+    /// activations by the whole batch, so a phrase's vector would depend on its batch.
+    #[serde(default)]
+    one_phrase_per_run: Vec<String>,
     dim: Option<usize>,
     model: Option<String>,
     tokenizer: Option<String>,
@@ -234,15 +270,43 @@ impl OnnxPhraseEncoder {
         )
     }
 
+    /// The reference-precision model of `dir` (the manifest's `reference_model`, else
+    /// `model.onnx`: int8 weights, fp32 compute), as the parity tests and `--fp32` use it;
+    /// the served model is the manifest's `model`.
+    pub fn load_reference(dir: &Path, threads: usize) -> Result<Self, EncodeError> {
+        let reference = read_manifest(dir)?
+            .reference_model
+            .unwrap_or_else(|| "model.onnx".to_owned());
+        Self::load_with(
+            dir,
+            &OnnxOptions {
+                threads,
+                model_file: Some(reference),
+                ..OnnxOptions::default()
+            },
+        )
+    }
+
     /// Loads with every option spelled out.
     pub fn load_with(dir: &Path, opts: &OnnxOptions) -> Result<Self, EncodeError> {
-        let manifest = read_manifest(dir)?;
-        let model_path = dir.join(
-            opts.model_file
-                .as_deref()
-                .or(manifest.model.as_deref())
-                .unwrap_or("model.onnx"),
-        );
+        let mut manifest = read_manifest(dir)?;
+        let model_file = opts
+            .model_file
+            .as_deref()
+            .or(manifest.model.as_deref())
+            .unwrap_or("model.onnx")
+            .to_owned();
+        // Another file than the manifest's served model has its own id: its vectors differ.
+        let id = match manifest.encoder_ids.remove(&model_file) {
+            Some(id) => id,
+            None if manifest.model.as_deref().is_none_or(|m| m == model_file) => manifest
+                .encoder_id
+                .take()
+                .unwrap_or_else(|| REFERENCE_ENCODER_ID.to_owned()),
+            None => format!("{REFERENCE_ENCODER_ID}:{model_file}"),
+        };
+        let one_per_run = manifest.one_phrase_per_run.contains(&model_file);
+        let model_path = dir.join(&model_file);
         let tokenizer_path = dir.join(manifest.tokenizer.as_deref().unwrap_or("tokenizer.json"));
         if !model_path.is_file() {
             return Err(EncodeError::MissingFile {
@@ -297,9 +361,7 @@ impl OnnxPhraseEncoder {
             .to_owned();
 
         let mut encoder = Self {
-            id: manifest
-                .encoder_id
-                .unwrap_or_else(|| DEFAULT_ENCODER_ID.to_owned()),
+            id,
             dim: expected_dim,
             model_path,
             tokenizer,
@@ -307,7 +369,11 @@ impl OnnxPhraseEncoder {
             next_session: AtomicUsize::new(0),
             has_token_type_ids,
             output_name,
-            batch_size: opts.batch_size.max(1),
+            batch_size: if one_per_run {
+                1
+            } else {
+                opts.batch_size.max(1)
+            },
         };
         // Probe once, so that a wrong model fails here and not in the middle of a request.
         let (hidden, _) =

@@ -67,6 +67,7 @@ pub fn refresh_gauges(service: &Arc<Service>) {
     }
     metrics::gauge!("t2g_cpu_workers").set(service.cpu.workers() as f64);
     metrics::gauge!("t2g_cpu_jobs_queued").set(service.cpu.queued() as f64);
+    metrics::gauge!("t2g_cpu_background_jobs_queued").set(service.cpu.queued_background() as f64);
     metrics::gauge!("t2g_ready").set(if service.is_ready() { 1.0 } else { 0.0 });
     metrics::gauge!("t2g_uptime_seconds").set(service.uptime_s());
 }

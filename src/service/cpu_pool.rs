@@ -8,6 +8,13 @@
 //! (`vmstat`: 23–26% idle at 1137–1399 queries/s). A worker here takes the next job itself
 //! as it finishes one: 8–9% idle at 1856–1917 queries/s (`docs/benchmarks.md`).
 //!
+//! **Two lanes.** Requests (queries, explanations, single place writes) go in the
+//! interactive lane, import batches in the background lane, in small jobs (a few places
+//! each). A worker takes an interactive job first, so a query waits for at most the
+//! background job a worker is finishing, never for an import's queue; imports use what the
+//! requests leave, and under saturation one job in [`BACKGROUND_SHARE`] per worker, so that
+//! an import still moves while queries never stop.
+//!
 //! A job whose caller has gone while it waited (client disconnected, request timed out) is
 //! skipped: under overload, work nobody waits for would only delay the requests behind it.
 //!
@@ -32,8 +39,18 @@ pub enum PoolError {
     Panicked(String),
 }
 
+/// Which queue a job waits in (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Lane {
+    /// Work a request waits for: taken first.
+    Interactive,
+    /// Import batches: taken when no interactive job waits.
+    Background,
+}
+
 pub struct CpuPool {
-    jobs: flume::Sender<Job>,
+    interactive: flume::Sender<Job>,
+    background: flume::Sender<Job>,
     workers: usize,
 }
 
@@ -41,8 +58,53 @@ impl std::fmt::Debug for CpuPool {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("CpuPool")
             .field("workers", &self.workers)
-            .field("queued", &self.jobs.len())
+            .field("queued", &self.interactive.len())
+            .field("queued_background", &self.background.len())
             .finish()
+    }
+}
+
+/// Under saturation, a worker takes a waiting background job after this many interactive
+/// jobs in a row.
+pub const BACKGROUND_SHARE: usize = 8;
+
+/// The next job, interactive first but a background one after [`BACKGROUND_SHARE`] - 1
+/// interactive jobs in a row (`streak` counts them); `None` once both lanes are closed and
+/// drained.
+fn next_job(
+    interactive: &flume::Receiver<Job>,
+    background: &flume::Receiver<Job>,
+    streak: &mut usize,
+) -> Option<Job> {
+    if *streak + 1 >= BACKGROUND_SHARE
+        && let Ok(job) = background.try_recv()
+    {
+        *streak = 0;
+        return Some(job);
+    }
+    if let Ok(job) = interactive.try_recv() {
+        *streak += 1;
+        return Some(job);
+    }
+    *streak = 0;
+    if let Ok(job) = background.try_recv() {
+        return Some(job);
+    }
+    // Both empty: sleep until either lane has a job.
+    let (from_interactive, job) = flume::Selector::new()
+        .recv(interactive, |r| (true, r))
+        .recv(background, |r| (false, r))
+        .wait();
+    match job {
+        Ok(job) => {
+            if from_interactive {
+                *streak += 1;
+            }
+            Some(job)
+        }
+        // That lane is closed (the pool is being dropped): finish the other one's jobs.
+        Err(_) if from_interactive => background.recv().ok(),
+        Err(_) => interactive.recv().ok(),
     }
 }
 
@@ -51,34 +113,54 @@ impl CpuPool {
     /// `block_on` its futures. They stop when the pool is dropped, after the queued jobs.
     pub fn start(workers: usize, handle: &Handle) -> std::io::Result<Self> {
         let workers = workers.max(1);
-        let (jobs, queue) = flume::unbounded::<Job>();
+        let (interactive, interactive_rx) = flume::unbounded::<Job>();
+        let (background, background_rx) = flume::unbounded::<Job>();
         for i in 0..workers {
-            let queue = queue.clone();
+            let (fast, slow) = (interactive_rx.clone(), background_rx.clone());
             let handle = handle.clone();
             std::thread::Builder::new()
                 .name(format!("t2g-cpu-{i}"))
                 .spawn(move || {
                     let _runtime = handle.enter();
-                    while let Ok(job) = queue.recv() {
+                    let mut streak = 0;
+                    while let Some(job) = next_job(&fast, &slow, &mut streak) {
                         job();
                     }
                 })?;
         }
-        Ok(Self { jobs, workers })
+        Ok(Self {
+            interactive,
+            background,
+            workers,
+        })
     }
 
     pub fn workers(&self) -> usize {
         self.workers
     }
 
-    /// Jobs waiting for a worker.
+    /// Interactive jobs waiting for a worker.
     pub fn queued(&self) -> usize {
-        self.jobs.len()
+        self.interactive.len()
+    }
+
+    /// Background jobs waiting for a worker.
+    pub fn queued_background(&self) -> usize {
+        self.background.len()
     }
 
     /// Runs `f` on a worker and waits for its result. A panic in `f` is its result, as an
     /// error: the worker goes on with the next job.
     pub async fn run<T, F>(&self, f: F) -> Result<T, PoolError>
+    where
+        T: Send + 'static,
+        F: FnOnce() -> T + Send + 'static,
+    {
+        self.run_in(Lane::Interactive, f).await
+    }
+
+    /// [`run`](Self::run) in the given lane.
+    pub async fn run_in<T, F>(&self, lane: Lane, f: F) -> Result<T, PoolError>
     where
         T: Send + 'static,
         F: FnOnce() -> T + Send + 'static,
@@ -93,7 +175,11 @@ impl CpuPool {
             // The caller may be gone (request cancelled): nothing to hand the result to.
             let _ = done.send(outcome);
         });
-        self.jobs.send(job).map_err(|_| PoolError::Stopped)?;
+        let queue = match lane {
+            Lane::Interactive => &self.interactive,
+            Lane::Background => &self.background,
+        };
+        queue.send(job).map_err(|_| PoolError::Stopped)?;
         result
             .await
             .map_err(|_| PoolError::Stopped)?
@@ -144,6 +230,92 @@ mod tests {
         squares.sort_unstable();
         assert_eq!(squares, (0..16).map(|i| i * i).collect::<Vec<_>>());
         assert_eq!(most.load(Ordering::SeqCst), 2);
+    }
+
+    /// Occupies the pool's one worker with a background job until the returned sender sends.
+    async fn occupy(
+        pool: &Arc<CpuPool>,
+        all: &mut tokio::task::JoinSet<Result<(), PoolError>>,
+    ) -> std::sync::mpsc::Sender<()> {
+        let (started_tx, started_rx) = std::sync::mpsc::channel::<()>();
+        let (release_tx, release_rx) = std::sync::mpsc::channel::<()>();
+        let pool = pool.clone();
+        all.spawn(async move {
+            pool.run_in(Lane::Background, move || {
+                let _ = started_tx.send(());
+                let _ = release_rx.recv();
+            })
+            .await
+        });
+        tokio::task::spawn_blocking(move || started_rx.recv())
+            .await
+            .expect("blocking")
+            .expect("the first job started");
+        release_tx
+    }
+
+    /// With one worker busy, a queued interactive job runs before background jobs queued
+    /// earlier.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn interactive_jobs_overtake_queued_background_jobs() {
+        let pool = Arc::new(CpuPool::start(1, &Handle::current()).expect("pool"));
+        let order = Arc::new(std::sync::Mutex::new(Vec::new()));
+        let mut all = tokio::task::JoinSet::new();
+        let release_tx = occupy(&pool, &mut all).await;
+        for (queued, (lane, name)) in [
+            (Lane::Background, "b1"),
+            (Lane::Background, "b2"),
+            (Lane::Interactive, "i1"),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let (job_pool, order) = (pool.clone(), order.clone());
+            all.spawn(async move {
+                job_pool
+                    .run_in(lane, move || order.lock().expect("order").push(name))
+                    .await
+            });
+            while pool.queued() + pool.queued_background() <= queued {
+                tokio::task::yield_now().await;
+            }
+        }
+        assert_eq!((pool.queued(), pool.queued_background()), (1, 2));
+        release_tx.send(()).expect("release");
+        while let Some(done) = all.join_next().await {
+            done.expect("task").expect("job");
+        }
+        assert_eq!(*order.lock().expect("order"), ["i1", "b1", "b2"]);
+    }
+
+    /// Under a steady interactive queue, a waiting background job still runs after
+    /// `BACKGROUND_SHARE - 1` interactive ones.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn background_jobs_get_a_share_under_saturation() {
+        let pool = Arc::new(CpuPool::start(1, &Handle::current()).expect("pool"));
+        let order = Arc::new(std::sync::Mutex::new(Vec::new()));
+        let mut all = tokio::task::JoinSet::new();
+        let release_tx = occupy(&pool, &mut all).await;
+        let jobs = std::iter::once((Lane::Background, "b".to_owned()))
+            .chain((0..10).map(|i| (Lane::Interactive, format!("i{i}"))));
+        for (queued, (lane, name)) in jobs.enumerate() {
+            let (job_pool, order) = (pool.clone(), order.clone());
+            all.spawn(async move {
+                job_pool
+                    .run_in(lane, move || order.lock().expect("order").push(name))
+                    .await
+            });
+            while pool.queued() + pool.queued_background() <= queued {
+                tokio::task::yield_now().await;
+            }
+        }
+        release_tx.send(()).expect("release");
+        while let Some(done) = all.join_next().await {
+            done.expect("task").expect("job");
+        }
+        let order = order.lock().expect("order").clone();
+        let at = order.iter().position(|n| n == "b").expect("ran");
+        assert_eq!(at, BACKGROUND_SHARE - 1, "{order:?}");
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -14,13 +14,16 @@ use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
 
 use super::Service;
 use super::api::{ImportAccepted, ImportLineError, ImportStatus};
+use super::cpu_pool::Lane;
 use super::error::ServiceError;
-use super::places::{BuiltPlace, DEFAULT_TRAVERSAL};
+use super::places::{BuiltPlace, DEFAULT_TRAVERSAL, PreparedPlace};
 use crate::store::{FrameKind, Job, JobStatus, NewFrame, NewJob};
 use crate::traversal::parse_line;
 
 /// Lines processed per transaction.
 const BATCH_LINES: usize = 64;
+/// Lines parsed per CPU job (a few ms each): requests overtake an import between jobs.
+const PARSE_JOB_LINES: usize = 8;
 /// Per-line errors listed by `GET /imports/{id}`.
 const ERRORS_LISTED: u32 = 100;
 
@@ -244,12 +247,18 @@ impl Service {
             .traversal
             .clone()
             .unwrap_or_else(|| DEFAULT_TRAVERSAL.to_owned());
-        // Parse and merge on the CPU pool; each line fails on its own.
-        let (built, mut errors) = self
-            .cpu(move |s| {
+        // Parse and merge in the CPU pool's background lane, in small jobs side by side (see
+        // `cpu_pool`); each line fails on its own.
+        let mut lines = lines;
+        let mut jobs = Vec::new();
+        while !lines.is_empty() {
+            let rest = lines.split_off(lines.len().min(PARSE_JOB_LINES));
+            let chunk = std::mem::replace(&mut lines, rest);
+            let default_traversal = default_traversal.clone();
+            jobs.push(self.cpu_in(Lane::Background, move |s| {
                 let mut built: Vec<(usize, BuiltPlace)> = Vec::new();
                 let mut errors: Vec<(usize, String)> = Vec::new();
-                for (line, text) in lines {
+                for (line, text) in chunk {
                     if text.trim().is_empty() {
                         continue;
                     }
@@ -266,11 +275,20 @@ impl Service {
                     }
                 }
                 Ok((built, errors))
-            })
-            .await?;
+            }));
+        }
+        let mut built = Vec::new();
+        let mut errors = Vec::new();
+        for (b, e) in futures_util::future::try_join_all(jobs).await? {
+            built.extend(b);
+            errors.extend(e);
+        }
         let lines_of: Vec<usize> = built.iter().map(|b| b.0).collect();
         let prepared = self
-            .embed_places(built.into_iter().map(|(_, b)| b).collect())
+            .embed_places_in(
+                Lane::Background,
+                built.into_iter().map(|(_, b)| b).collect(),
+            )
             .await?;
         let rows: Vec<(usize, crate::store::NewPlace)> = lines_of
             .iter()
@@ -286,9 +304,16 @@ impl Service {
             .store
             .upsert_places_for_job(&job.id, &rows, &errors, last_line)
             .await?;
-        for ((id, _), p) in ids.iter().zip(&prepared) {
-            self.index_place(*id, p)?;
-        }
+        // Indexed in one hold of the index lock and refreshed with it, in the background
+        // lane: the next query finds the index current instead of rebuilding it on its own
+        // time (see `index_places`).
+        let indexed: Vec<(i64, _)> = ids.iter().map(|(id, _)| *id).zip(prepared).collect();
+        self.cpu_in(Lane::Background, move |s| {
+            let batch: Vec<(i64, &PreparedPlace)> =
+                indexed.iter().map(|(id, p)| (*id, p)).collect();
+            s.index_places(&batch, true)
+        })
+        .await?;
         metrics::counter!("t2g_import_lines_total", "outcome" => "ok").increment(rows.len() as u64);
         metrics::counter!("t2g_import_lines_total", "outcome" => "error")
             .increment(errors.len() as u64);
@@ -316,20 +341,16 @@ impl Service {
                 self.config.limits.max_frames
             ));
         }
-        let graph = self
+        // Each frame is parsed once: its graph is stored with the frame and merged.
+        let (graph, frame_graphs) = self
             .builder
-            .build(&record.frames)
+            .build_with_frames(&record.frames)
             .map_err(|e| e.to_string())?;
         if graph.nodes.is_empty() {
             return Err("no static object was recognised in the frames".into());
         }
         let mut frames = Vec::with_capacity(record.frames.len());
-        let mut frame_graphs = Vec::with_capacity(record.frames.len());
-        for (index, f) in record.frames.iter().enumerate() {
-            let g = self
-                .builder
-                .frame_graph(index, f)
-                .map_err(|e| e.to_string())?;
+        for (f, g) in record.frames.iter().zip(&frame_graphs) {
             let (kind, description, parser) = match f {
                 crate::place::FrameInput::Description { description, .. } => {
                     (FrameKind::Description, Some(description.clone()), "rules")
@@ -340,11 +361,10 @@ impl Service {
                 kind,
                 image_sha256: None,
                 description,
-                graph: serde_json::to_value(&g).map_err(|e| e.to_string())?,
+                graph: serde_json::to_value(g).map_err(|e| e.to_string())?,
                 captioner: None,
                 parser: parser.to_owned(),
             });
-            frame_graphs.push(g);
         }
         Ok((
             line,

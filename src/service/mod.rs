@@ -199,13 +199,28 @@ impl Service {
         self.started.elapsed().as_secs_f64()
     }
 
-    /// Runs CPU-bound `f` on the CPU pool (`cpu_workers` at a time, in arrival order).
+    /// Runs CPU-bound `f` on the CPU pool (`cpu_workers` at a time, in arrival order), in
+    /// the interactive lane: work a request waits for.
     pub async fn cpu<T, F>(self: &Arc<Self>, f: F) -> Result<T, ServiceError>
     where
         T: Send + 'static,
         F: FnOnce(&Self) -> Result<T, ServiceError> + Send + 'static,
     {
+        self.cpu_in(cpu_pool::Lane::Interactive, f).await
+    }
+
+    /// [`cpu`](Self::cpu) in the given lane (imports: [`cpu_pool::Lane::Background`], in
+    /// small jobs, so that requests overtake them).
+    pub async fn cpu_in<T, F>(
+        self: &Arc<Self>,
+        lane: cpu_pool::Lane,
+        f: F,
+    ) -> Result<T, ServiceError>
+    where
+        T: Send + 'static,
+        F: FnOnce(&Self) -> Result<T, ServiceError> + Send + 'static,
+    {
         let this = self.clone();
-        self.cpu.run(move || f(&this)).await?
+        self.cpu.run_in(lane, move || f(&this)).await?
     }
 }

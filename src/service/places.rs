@@ -5,6 +5,7 @@ use std::time::Instant;
 
 use super::Service;
 use super::api::{FrameOut, PlaceIn, PlaceOut, PlacePageOut, PlaceSummaryOut};
+use super::cpu_pool::Lane;
 use super::error::ServiceError;
 use super::frames::FrameTimings;
 use crate::graph::SceneGraph;
@@ -14,6 +15,11 @@ use crate::store::{NewFrame, NewPlace, PlaceFilter, StoredPlace, UpsertOutcome};
 use crate::traversal::Location;
 
 pub const DEFAULT_TRAVERSAL: &str = "default";
+
+/// Places embedded per CPU job by [`Service::embed_places_in`]: small enough that a request
+/// waits little behind one (~4 ms per place with new phrases), large enough that the GAT
+/// streams its weights for several graphs at once.
+pub const EMBED_JOB_PLACES: usize = 8;
 
 /// A place's graphs, built from its frames, before embedding.
 pub struct BuiltPlace {
@@ -94,19 +100,33 @@ impl Service {
         self: &Arc<Self>,
         places: Vec<BuiltPlace>,
     ) -> Result<Vec<PreparedPlace>, ServiceError> {
-        self.loaded()?;
-        let graphs: Vec<SceneGraph> = places.iter().map(|p| p.graph.clone()).collect();
+        self.embed_places_in(Lane::Interactive, places).await
+    }
+
+    /// [`embed_places`](Self::embed_places) in `lane`, in jobs of at most
+    /// [`EMBED_JOB_PLACES`] places run side by side: an import's batch spreads over the
+    /// workers, and requests overtake it between jobs.
+    pub async fn embed_places_in(
+        self: &Arc<Self>,
+        lane: Lane,
+        places: Vec<BuiltPlace>,
+    ) -> Result<Vec<PreparedPlace>, ServiceError> {
+        let model_id = self.loaded()?.models.model_id.clone();
         let started = Instant::now();
-        let (embeddings, model_id) = self
-            .cpu(move |s| {
-                let loaded = s.loaded()?;
-                let e = loaded
+        let jobs = places.chunks(EMBED_JOB_PLACES).map(|chunk| {
+            let graphs: Vec<SceneGraph> = chunk.iter().map(|p| p.graph.clone()).collect();
+            self.cpu_in(lane, move |s| {
+                s.loaded()?
                     .models
                     .embed(&graphs)
-                    .map_err(|e| ServiceError::Internal(format!("embedding: {e:#}")))?;
-                Ok((e, loaded.models.model_id.clone()))
+                    .map_err(|e| ServiceError::Internal(format!("embedding: {e:#}")))
             })
-            .await?;
+        });
+        let embeddings: Vec<Vec<f32>> = futures_util::future::try_join_all(jobs)
+            .await?
+            .into_iter()
+            .flatten()
+            .collect();
         metrics::histogram!("t2g_embed_seconds").record(started.elapsed().as_secs_f64());
         Ok(places
             .into_iter()
@@ -131,31 +151,57 @@ impl Service {
     /// Adds or replaces the stored place in the in-memory index (call once the place is
     /// committed: this also drops its cached graph).
     pub fn index_place(&self, id: i64, prepared: &PreparedPlace) -> Result<(), ServiceError> {
-        self.place_graphs.invalidate(id);
+        self.index_places(&[(id, prepared)], false)
+    }
+
+    /// [`index_place`](Self::index_place) for a batch, under one hold of the index's write
+    /// lock, refreshed before it is released when `refresh` (imports): queries see the index
+    /// before the batch or after it, refreshed once. Indexing place by place let a query
+    /// slip in after each place, find the index stale and rebuild its weights: a full
+    /// rebuild per place, each blocking every query.
+    pub fn index_places(
+        &self,
+        places: &[(i64, &PreparedPlace)],
+        refresh: bool,
+    ) -> Result<(), ServiceError> {
         let loaded = self.loaded()?;
-        let Some((_, embedding)) = &prepared.new.embedding else {
-            return Err(ServiceError::Internal("place without embedding".into()));
-        };
-        let place = IndexedPlace::new(
-            PlaceMeta {
-                id,
-                key: prepared.new.key.clone(),
-                traversal: prepared.new.traversal.clone(),
-                location: Location {
-                    lat: prepared.new.lat,
-                    lon: prepared.new.lon,
-                },
-            },
-            &prepared.graph,
-            embedding.clone(),
-            self.config.kernel.labelled,
-        )
-        .with_views(&prepared.frame_graphs);
+        let mut built = Vec::with_capacity(places.len());
+        for &(id, prepared) in places {
+            self.place_graphs.invalidate(id);
+            let Some((_, embedding)) = &prepared.new.embedding else {
+                return Err(ServiceError::Internal("place without embedding".into()));
+            };
+            built.push(
+                IndexedPlace::new(
+                    PlaceMeta {
+                        id,
+                        key: prepared.new.key.clone(),
+                        traversal: prepared.new.traversal.clone(),
+                        location: Location {
+                            lat: prepared.new.lat,
+                            lon: prepared.new.lon,
+                        },
+                    },
+                    &prepared.graph,
+                    embedding.clone(),
+                    self.config.kernel.labelled,
+                )
+                .with_views(&prepared.frame_graphs),
+            );
+        }
         let mut engine = loaded
             .engine
             .write()
             .map_err(|_| ServiceError::Internal("index lock poisoned".into()))?;
-        engine.upsert(place)?;
+        for place in built {
+            engine.upsert(place)?;
+        }
+        if refresh && engine.needs_refresh() {
+            let started = Instant::now();
+            engine.refresh();
+            metrics::histogram!("t2g_index_refresh_seconds")
+                .record(started.elapsed().as_secs_f64());
+        }
         metrics::gauge!("t2g_index_places").set(engine.len() as f64);
         Ok(())
     }
@@ -177,6 +223,28 @@ impl Service {
             .to_owned(),
         );
         Ok(out)
+    }
+
+    /// Brings the index's derived weights (IDF, term maxima, sketch) up to date after writes,
+    /// if they are stale; timed in `t2g_index_refresh_seconds`. Holds the index's write lock
+    /// meanwhile. Imports refresh with each batch ([`Service::index_places`]), so queries
+    /// find the index stale only after single writes.
+    pub fn refresh_index(&self) -> Result<(), ServiceError> {
+        let loaded = self.loaded()?;
+        let poisoned = || ServiceError::Internal("index lock poisoned".into());
+        if !loaded
+            .engine
+            .read()
+            .map_err(|_| poisoned())?
+            .needs_refresh()
+        {
+            return Ok(());
+        }
+        let started = Instant::now();
+        let mut engine = loaded.engine.write().map_err(|_| poisoned())?;
+        engine.refresh();
+        metrics::histogram!("t2g_index_refresh_seconds").record(started.elapsed().as_secs_f64());
+        Ok(())
     }
 
     fn indexed(&self, id: i64) -> bool {

@@ -223,18 +223,7 @@ impl Service {
         let started = Instant::now();
         let query = EngineQuery::new(graph, embedding, alpha, self.config.kernel.labelled)
             .with_views(views);
-        let needs_refresh = loaded
-            .engine
-            .read()
-            .map_err(|_| ServiceError::Internal("index lock poisoned".into()))?
-            .needs_refresh();
-        if needs_refresh {
-            let mut engine = loaded
-                .engine
-                .write()
-                .map_err(|_| ServiceError::Internal("index lock poisoned".into()))?;
-            engine.refresh();
-        }
+        self.refresh_index()?;
         let engine = loaded
             .engine
             .read()
