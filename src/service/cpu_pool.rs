@@ -232,16 +232,18 @@ mod tests {
         assert_eq!(most.load(Ordering::SeqCst), 2);
     }
 
-    /// Occupies the pool's one worker with a background job until the returned sender sends.
-    async fn occupy(
-        pool: &Arc<CpuPool>,
-        all: &mut tokio::task::JoinSet<Result<(), PoolError>>,
-    ) -> std::sync::mpsc::Sender<()> {
+    /// Queues `jobs` in order on a one-worker pool while its worker is busy with a background
+    /// job, then lets it go: the order the jobs ran in, and the (interactive, background)
+    /// queue lengths just before.
+    async fn run_order(jobs: Vec<(Lane, String)>) -> (Vec<String>, (usize, usize)) {
+        let pool = Arc::new(CpuPool::start(1, &Handle::current()).expect("pool"));
+        let order = Arc::new(std::sync::Mutex::new(Vec::new()));
+        let mut all = tokio::task::JoinSet::new();
         let (started_tx, started_rx) = std::sync::mpsc::channel::<()>();
         let (release_tx, release_rx) = std::sync::mpsc::channel::<()>();
-        let pool = pool.clone();
+        let busy = pool.clone();
         all.spawn(async move {
-            pool.run_in(Lane::Background, move || {
+            busy.run_in(Lane::Background, move || {
                 let _ = started_tx.send(());
                 let _ = release_rx.recv();
             })
@@ -251,69 +253,49 @@ mod tests {
             .await
             .expect("blocking")
             .expect("the first job started");
-        release_tx
-    }
-
-    /// With one worker busy, a queued interactive job runs before background jobs queued
-    /// earlier.
-    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-    async fn interactive_jobs_overtake_queued_background_jobs() {
-        let pool = Arc::new(CpuPool::start(1, &Handle::current()).expect("pool"));
-        let order = Arc::new(std::sync::Mutex::new(Vec::new()));
-        let mut all = tokio::task::JoinSet::new();
-        let release_tx = occupy(&pool, &mut all).await;
-        for (queued, (lane, name)) in [
-            (Lane::Background, "b1"),
-            (Lane::Background, "b2"),
-            (Lane::Interactive, "i1"),
-        ]
-        .into_iter()
-        .enumerate()
-        {
+        for (queued, (lane, name)) in jobs.into_iter().enumerate() {
             let (job_pool, order) = (pool.clone(), order.clone());
             all.spawn(async move {
                 job_pool
                     .run_in(lane, move || order.lock().expect("order").push(name))
                     .await
             });
+            // In this order: the next job is queued only once this one is.
             while pool.queued() + pool.queued_background() <= queued {
                 tokio::task::yield_now().await;
             }
         }
-        assert_eq!((pool.queued(), pool.queued_background()), (1, 2));
+        let queues = (pool.queued(), pool.queued_background());
         release_tx.send(()).expect("release");
         while let Some(done) = all.join_next().await {
             done.expect("task").expect("job");
         }
-        assert_eq!(*order.lock().expect("order"), ["i1", "b1", "b2"]);
+        let order = order.lock().expect("order").clone();
+        (order, queues)
+    }
+
+    /// With the worker busy, a queued interactive job runs before background jobs queued
+    /// earlier.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn interactive_jobs_overtake_queued_background_jobs() {
+        let jobs = [
+            (Lane::Background, "b1"),
+            (Lane::Background, "b2"),
+            (Lane::Interactive, "i1"),
+        ];
+        let (order, queues) = run_order(jobs.map(|(l, n)| (l, n.to_owned())).to_vec()).await;
+        assert_eq!(queues, (1, 2));
+        assert_eq!(order, ["i1", "b1", "b2"]);
     }
 
     /// Under a steady interactive queue, a waiting background job still runs after
     /// `BACKGROUND_SHARE - 1` interactive ones.
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn background_jobs_get_a_share_under_saturation() {
-        let pool = Arc::new(CpuPool::start(1, &Handle::current()).expect("pool"));
-        let order = Arc::new(std::sync::Mutex::new(Vec::new()));
-        let mut all = tokio::task::JoinSet::new();
-        let release_tx = occupy(&pool, &mut all).await;
         let jobs = std::iter::once((Lane::Background, "b".to_owned()))
-            .chain((0..10).map(|i| (Lane::Interactive, format!("i{i}"))));
-        for (queued, (lane, name)) in jobs.enumerate() {
-            let (job_pool, order) = (pool.clone(), order.clone());
-            all.spawn(async move {
-                job_pool
-                    .run_in(lane, move || order.lock().expect("order").push(name))
-                    .await
-            });
-            while pool.queued() + pool.queued_background() <= queued {
-                tokio::task::yield_now().await;
-            }
-        }
-        release_tx.send(()).expect("release");
-        while let Some(done) = all.join_next().await {
-            done.expect("task").expect("job");
-        }
-        let order = order.lock().expect("order").clone();
+            .chain((0..10).map(|i| (Lane::Interactive, format!("i{i}"))))
+            .collect();
+        let (order, _) = run_order(jobs).await;
         let at = order.iter().position(|n| n == "b").expect("ran");
         assert_eq!(at, BACKGROUND_SHARE - 1, "{order:?}");
     }

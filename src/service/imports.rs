@@ -249,13 +249,10 @@ impl Service {
             .unwrap_or_else(|| DEFAULT_TRAVERSAL.to_owned());
         // Parse and merge in the CPU pool's background lane, in small jobs side by side (see
         // `cpu_pool`); each line fails on its own.
-        let mut lines = lines;
-        let mut jobs = Vec::new();
-        while !lines.is_empty() {
-            let rest = lines.split_off(lines.len().min(PARSE_JOB_LINES));
-            let chunk = std::mem::replace(&mut lines, rest);
+        let jobs = lines.chunks(PARSE_JOB_LINES).map(|chunk| {
+            let chunk = chunk.to_vec();
             let default_traversal = default_traversal.clone();
-            jobs.push(self.cpu_in(Lane::Background, move |s| {
+            self.cpu_in(Lane::Background, move |s| {
                 let mut built: Vec<(usize, BuiltPlace)> = Vec::new();
                 let mut errors: Vec<(usize, String)> = Vec::new();
                 for (line, text) in chunk {
@@ -275,8 +272,8 @@ impl Service {
                     }
                 }
                 Ok((built, errors))
-            }));
-        }
+            })
+        });
         let mut built = Vec::new();
         let mut errors = Vec::new();
         for (b, e) in futures_util::future::try_join_all(jobs).await? {

@@ -196,11 +196,8 @@ impl Service {
         for place in built {
             engine.upsert(place)?;
         }
-        if refresh && engine.needs_refresh() {
-            let started = Instant::now();
-            engine.refresh();
-            metrics::histogram!("t2g_index_refresh_seconds")
-                .record(started.elapsed().as_secs_f64());
+        if refresh {
+            timed_refresh(&mut engine);
         }
         metrics::gauge!("t2g_index_places").set(engine.len() as f64);
         Ok(())
@@ -240,10 +237,7 @@ impl Service {
         {
             return Ok(());
         }
-        let started = Instant::now();
-        let mut engine = loaded.engine.write().map_err(|_| poisoned())?;
-        engine.refresh();
-        metrics::histogram!("t2g_index_refresh_seconds").record(started.elapsed().as_secs_f64());
+        timed_refresh(&mut *loaded.engine.write().map_err(|_| poisoned())?);
         Ok(())
     }
 
@@ -336,4 +330,14 @@ pub fn place_out(p: StoredPlace) -> Result<PlaceOut, ServiceError> {
         updated_at: p.updated_at,
         outcome: None,
     })
+}
+
+/// [`Engine::refresh`](crate::search::Engine::refresh) if the index is stale, timed in
+/// `t2g_index_refresh_seconds`.
+fn timed_refresh(engine: &mut crate::search::Engine) {
+    if engine.needs_refresh() {
+        let started = Instant::now();
+        engine.refresh();
+        metrics::histogram!("t2g_index_refresh_seconds").record(started.elapsed().as_secs_f64());
+    }
 }
