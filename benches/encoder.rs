@@ -1,6 +1,8 @@
-//! Phrase encoding: time **per phrase** in batches of 32 short scene-graph phrases on 2 ONNX
-//! Runtime threads (2 cores) — the figure — plus the same on 1 thread and, for the
-//! ratio, the previous default session set-up (`SkipLayerNormFusion` on).
+//! Phrase encoding: time **per phrase** for 32 short scene-graph phrases on 2 ONNX Runtime
+//! threads (2 cores), plus the same on 1 thread and, for the ratio, the previous default
+//! session set-up (`SkipLayerNormFusion` on). The default is the served model
+//! (`model-dq8.onnx`, int8 matmuls, one phrase per call); `reference/*` is `model.onnx`
+//! (fp32 compute) in length-sorted batches, what was served before.
 //!
 //! `cargo bench --bench encoder`
 //!
@@ -78,6 +80,21 @@ fn encoder(c: &mut Criterion) {
             },
         ),
         ("before/threads=2", before.clone()),
+        (
+            "reference/threads=2",
+            OnnxOptions {
+                model_file: Some("model.onnx".to_owned()),
+                ..default.clone()
+            },
+        ),
+        (
+            "reference/threads=1",
+            OnnxOptions {
+                model_file: Some("model.onnx".to_owned()),
+                threads: 1,
+                ..default.clone()
+            },
+        ),
     ];
     if dir.join("model-fp32.onnx").is_file() {
         let fp32 = OnnxOptions {
