@@ -77,7 +77,6 @@ ORT_WHEEL_SHA="5a34fc4dfeb5a7b4a74c95dcba1e773d722abda720b474edf1b0c419dc6d163d"
 ORT_MEMBER="onnxruntime/capi/libonnxruntime.so.1.32.0"
 ORT_LIB="libonnxruntime.so.1.32.0"
 
-ONNX_PKG="onnx==1.23.2"
 # The set-up packages, pinned so that model-dq8.onnx comes out with DQ8_SHA.
 SETUP_PKGS="onnx==1.23.2 numpy==2.4.6 protobuf==7.37.0 ml_dtypes==0.7.0 typing_extensions==4.16.0 flatbuffers==26.12.11 packaging==26.4"
 DQ8_ID="all-MiniLM-L6-v2-dq8"
