@@ -5,6 +5,7 @@ pub mod cli;
 pub mod config;
 pub mod encode;
 pub mod eval;
+pub mod fetch;
 pub mod geo;
 pub mod graph;
 pub mod http;

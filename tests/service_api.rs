@@ -1023,6 +1023,171 @@ async fn api_keys_guard_reads_and_writes() {
     app.stop().await;
 }
 
+/// Past `server.max_queued` queries waiting for the CPU pool, a query is answered 503
+/// `/problems/overloaded` with `Retry-After` at once, while health, readiness and metrics
+/// still answer and writes still wait their turn. The pool's one worker is held busy by the
+/// test, so the queue is exactly as the test makes it on any machine.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn overload_is_shed_with_503_and_retry_after() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let app = TestApp::spawn(dir.path(), |c| {
+        c.server.cpu_workers = 1;
+        c.server.max_queued = 1;
+    })
+    .await;
+    let job = app.import(&fixture("traversal-small.jsonl"), None).await;
+    assert_eq!(job["status"], "succeeded", "{job}");
+
+    let (started_tx, started_rx) = std::sync::mpsc::channel::<()>();
+    let (release_tx, release_rx) = std::sync::mpsc::channel::<()>();
+    let service = app.service.clone();
+    let busy = tokio::spawn(async move {
+        service
+            .cpu
+            .run_in(t2g::service::cpu_pool::Lane::Background, move || {
+                let _ = started_tx.send(());
+                let _ = release_rx.recv();
+            })
+            .await
+    });
+    tokio::task::spawn_blocking(move || started_rx.recv())
+        .await
+        .expect("blocking")
+        .expect("the worker is busy");
+
+    let first = {
+        let (client, url) = (app.client.clone(), app.url("/queries"));
+        tokio::spawn(async move {
+            client
+                .post(url)
+                .json(&json!({"text": "a red brick church across from a gas station"}))
+                .send()
+                .await
+                .expect("send")
+                .status()
+        })
+    };
+    while app.service.cpu.queued() < 1 {
+        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+    }
+    for body in [
+        json!({"text": "a tall oak tree"}),
+        json!({"frames": [{"description": "a bank"}]}),
+    ] {
+        let r = app
+            .client
+            .post(app.url("/queries"))
+            .json(&body)
+            .send()
+            .await
+            .expect("send");
+        assert_eq!(r.status(), 503);
+        let retry = r.headers().get("retry-after").and_then(|v| v.to_str().ok());
+        assert_eq!(retry, Some("1"));
+        let problem: Value = r.json().await.expect("problem json");
+        assert_eq!(problem["type"], "/problems/overloaded", "{problem}");
+        assert!(
+            problem["detail"]
+                .as_str()
+                .unwrap_or_default()
+                .contains("server.max_queued = 1"),
+            "{problem}"
+        );
+    }
+    for open in ["/healthz", "/readyz", "/metrics"] {
+        let (status, _) = app.get_json(open).await;
+        assert_eq!(status, 200, "{open} answers while the queue is full");
+    }
+    // A write is not shed: it waits for the worker.
+    let write = {
+        let (client, url) = (app.client.clone(), app.url("/places"));
+        tokio::spawn(async move {
+            client
+                .post(url)
+                .json(&json!({"key": "w", "location": {"lat": 1.0, "lon": 1.0},
+                    "frames": [{"description": "A red barn beside a silo."}]}))
+                .send()
+                .await
+                .expect("send")
+                .status()
+        })
+    };
+    release_tx.send(()).expect("release");
+    busy.await.expect("task").expect("job");
+    assert_eq!(
+        first.await.expect("task"),
+        200,
+        "the queued query is answered"
+    );
+    assert_eq!(write.await.expect("task"), 201, "the write waited instead");
+    let metrics = app
+        .client
+        .get(app.url("/metrics"))
+        .send()
+        .await
+        .expect("metrics")
+        .text()
+        .await
+        .expect("text");
+    assert!(
+        metrics
+            .lines()
+            .any(|l| l.starts_with("t2g_overloaded_total{work=\"query\"}")),
+        "the refusals are counted"
+    );
+    app.stop().await;
+}
+
+/// With a read key alone, not one write succeeds, whatever key is presented, and the
+/// refusal says why; reads work with the key.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_read_key_alone_makes_the_api_read_only() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let app = TestApp::spawn(dir.path(), |c| {
+        c.auth.read_key = Some(" reader-secret\n".into());
+    })
+    .await;
+    let place = json!({"key": "k", "location": {"lat": 1.0, "lon": 2.0},
+        "frames": [{"description": "A tall oak tree next to a red barn."}]});
+    for key in [None, Some("reader-secret"), Some("wrong")] {
+        let with_key = |r: reqwest::RequestBuilder| match key {
+            Some(k) => r.header("x-api-key", k),
+            None => r,
+        };
+        let writes = [
+            with_key(app.client.post(app.url("/places")).json(&place)),
+            with_key(app.client.delete(app.url("/places/1"))),
+            with_key(
+                app.client
+                    .post(app.url("/imports"))
+                    .header("content-type", "application/x-ndjson")
+                    .body(format!("{place}\n")),
+            ),
+        ];
+        for write in writes {
+            let r = write.send().await.expect("request");
+            assert_eq!(r.status(), 403, "{key:?}");
+            let problem: Value = r.json().await.expect("problem json");
+            assert_eq!(problem["type"], "/problems/forbidden");
+            let detail = problem["detail"].as_str().unwrap_or_default();
+            assert!(detail.contains("read-only"), "{detail}");
+        }
+    }
+    let (status, list) = app.get_json("/places").await;
+    assert_eq!(status, 401, "{list}");
+    let r = app
+        .client
+        .get(app.url("/places"))
+        .bearer_auth("reader-secret")
+        .send()
+        .await
+        .expect("request");
+    assert_eq!(r.status(), 200);
+    let list: Value = r.json().await.expect("json");
+    assert_eq!(list["places"].as_array().map(Vec::len), Some(0), "{list}");
+    app.stop().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn metrics_docs_and_request_ids() {
     let dir = tempfile::tempdir().expect("tmp");

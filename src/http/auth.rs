@@ -8,6 +8,7 @@ use axum::http::Method;
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 
+use crate::service::config::{ApiKey, AuthConfig};
 use crate::service::{Service, ServiceError};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -38,50 +39,44 @@ fn presented(request: &Request) -> Option<&str> {
         .map(str::trim)
 }
 
-/// Constant-time comparison, so a key cannot be guessed byte by byte from timings.
-fn same(a: &str, b: &str) -> bool {
-    a.len() == b.len()
-        && a.bytes()
-            .zip(b.bytes())
-            .fold(0u8, |acc, (x, y)| acc | (x ^ y))
-            == 0
-}
-
 pub async fn require_key(
     State(service): State<Arc<Service>>,
     request: Request,
     next: Next,
 ) -> Response {
-    // An empty key (e.g. `T2G_AUTH__ADMIN_KEY=` in a compose file) means no key.
-    let configured = |k: &Option<String>| k.clone().filter(|k| !k.trim().is_empty());
-    let (read_key, admin_key) = (
-        configured(&service.config.auth.read_key),
-        configured(&service.config.auth.admin_key),
-    );
-    let key = presented(&request);
-    let is = |configured: &Option<String>| match (configured, key) {
-        (Some(c), Some(k)) => same(c, k),
-        _ => false,
-    };
-    let allowed = match needs(request.method(), request.uri().path()) {
-        Needs::Nothing => Ok(()),
-        Needs::Read => match &read_key {
-            None => Ok(()),
-            Some(_) if is(&read_key) || is(&admin_key) => Ok(()),
-            Some(_) => Err(ServiceError::Unauthorized),
-        },
-        Needs::Admin => match &admin_key {
-            None => Ok(()),
-            Some(_) if is(&admin_key) => Ok(()),
-            Some(_) if key.is_some() && is(&read_key) => Err(ServiceError::Forbidden(
-                "write: the read key cannot change places or imports",
-            )),
-            Some(_) => Err(ServiceError::Unauthorized),
-        },
-    };
-    match allowed {
+    match allowed(&service.config.auth, &request) {
         Ok(()) => next.run(request).await,
         Err(e) => e.into_response(),
+    }
+}
+
+fn allowed(auth: &AuthConfig, request: &Request) -> Result<(), ServiceError> {
+    let (read_key, admin_key) = (auth.read(), auth.admin());
+    let key = presented(request);
+    let is = |configured: Option<&ApiKey>| match (configured, key) {
+        (Some(c), Some(k)) => c.matches(k),
+        _ => false,
+    };
+    match needs(request.method(), request.uri().path()) {
+        Needs::Nothing => Ok(()),
+        Needs::Read => match read_key {
+            None => Ok(()),
+            Some(_) if is(read_key) || is(admin_key) => Ok(()),
+            Some(_) => Err(ServiceError::Unauthorized),
+        },
+        Needs::Admin => match (admin_key, read_key) {
+            (None, None) => Ok(()),
+            // A read key alone makes the API read-only, rather than leaving writes open.
+            (None, Some(_)) => Err(ServiceError::Forbidden(
+                "write: writes need auth.admin_key, and only auth.read_key is configured, so \
+                 the API is read-only",
+            )),
+            (Some(_), _) if is(admin_key) => Ok(()),
+            (Some(_), _) if is(read_key) => Err(ServiceError::Forbidden(
+                "write: the read key cannot change places or imports",
+            )),
+            (Some(_), _) => Err(ServiceError::Unauthorized),
+        },
     }
 }
 
@@ -97,8 +92,63 @@ mod tests {
         assert_eq!(needs(&Method::POST, "/queries"), Needs::Read);
         assert_eq!(needs(&Method::POST, "/places"), Needs::Admin);
         assert_eq!(needs(&Method::DELETE, "/imports/x"), Needs::Admin);
-        assert!(same("abc", "abc"));
-        assert!(!same("abc", "abd"));
-        assert!(!same("abc", "abcd"));
+    }
+
+    fn verdict(auth: &AuthConfig, method: Method, path: &str, key: Option<&str>) -> u16 {
+        let mut request = Request::builder().method(method).uri(path);
+        if let Some(k) = key {
+            request = request.header("x-api-key", k);
+        }
+        let request = request.body(axum::body::Body::empty()).expect("request");
+        match allowed(auth, &request) {
+            Ok(()) => 200,
+            Err(e) => e.status().as_u16(),
+        }
+    }
+
+    #[test]
+    fn a_read_key_alone_makes_the_api_read_only() {
+        let auth = AuthConfig {
+            read_key: Some(" reader ".into()),
+            admin_key: None,
+        };
+        for key in [None, Some("reader"), Some("other")] {
+            assert_eq!(verdict(&auth, Method::POST, "/places", key), 403, "{key:?}");
+            assert_eq!(
+                verdict(&auth, Method::DELETE, "/places/1", key),
+                403,
+                "{key:?}"
+            );
+            assert_eq!(
+                verdict(&auth, Method::POST, "/imports", key),
+                403,
+                "{key:?}"
+            );
+        }
+        assert_eq!(
+            verdict(&auth, Method::POST, "/queries", Some("reader")),
+            200
+        );
+        assert_eq!(
+            verdict(&auth, Method::GET, "/places", Some("reader\t")),
+            200
+        );
+        assert_eq!(verdict(&auth, Method::GET, "/places", None), 401);
+        assert_eq!(verdict(&auth, Method::GET, "/healthz", None), 200);
+    }
+
+    #[test]
+    fn writes_need_the_admin_key() {
+        let auth = AuthConfig {
+            read_key: Some("reader".into()),
+            admin_key: Some("admin\n".into()),
+        };
+        assert_eq!(verdict(&auth, Method::POST, "/places", Some("admin")), 200);
+        assert_eq!(verdict(&auth, Method::POST, "/places", Some("reader")), 403);
+        assert_eq!(verdict(&auth, Method::POST, "/places", Some("admi")), 401);
+        assert_eq!(verdict(&auth, Method::POST, "/places", None), 401);
+        assert_eq!(verdict(&auth, Method::GET, "/places", Some("admin")), 200);
+        let open = AuthConfig::default();
+        assert_eq!(verdict(&open, Method::POST, "/places", None), 200);
     }
 }

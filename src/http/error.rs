@@ -9,7 +9,8 @@ use utoipa::ToSchema;
 
 use crate::service::ServiceError;
 
-/// `Retry-After` (seconds) on answers that a retry may fix: still starting, timed out.
+/// `Retry-After` (seconds) on answers that a retry may fix: still starting, timed out,
+/// overloaded.
 pub const RETRY_AFTER_S: u32 = 1;
 
 /// Every error body.
@@ -35,8 +36,8 @@ impl ServiceError {
             Self::Conflict(_) => StatusCode::CONFLICT,
             Self::TooLarge(_) => StatusCode::PAYLOAD_TOO_LARGE,
             Self::UnsupportedMediaType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            Self::Invalid(_) => StatusCode::UNPROCESSABLE_ENTITY,
-            Self::NotReady(_) | Self::Timeout(_) | Self::Unavailable(_) => {
+            Self::Invalid(_) | Self::ImageUrlForbidden(_) => StatusCode::UNPROCESSABLE_ENTITY,
+            Self::NotReady(_) | Self::Timeout(_) | Self::Overloaded(_) | Self::Unavailable(_) => {
                 StatusCode::SERVICE_UNAVAILABLE
             }
             Self::BadGateway(_) => StatusCode::BAD_GATEWAY,
@@ -55,8 +56,10 @@ impl ServiceError {
             Self::TooLarge(_) => "too-large",
             Self::UnsupportedMediaType(_) => "unsupported-media-type",
             Self::Invalid(_) => "invalid",
+            Self::ImageUrlForbidden(_) => "image-url-forbidden",
             Self::NotReady(_) => "not-ready",
             Self::Timeout(_) => "timeout",
+            Self::Overloaded(_) => "overloaded",
             Self::Unavailable(_) => "unavailable",
             Self::BadGateway(_) => "bad-gateway",
             Self::Internal(_) => "internal",
@@ -92,7 +95,7 @@ impl IntoResponse for ServiceError {
                 );
             }
             // Transient: worth a retry after a short pause.
-            Self::NotReady(_) | Self::Timeout(_) => {
+            Self::NotReady(_) | Self::Timeout(_) | Self::Overloaded(_) => {
                 headers.insert(
                     axum::http::header::RETRY_AFTER,
                     axum::http::HeaderValue::from(RETRY_AFTER_S),

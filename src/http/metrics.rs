@@ -47,8 +47,7 @@ pub fn refresh_gauges(service: &Arc<Service>) {
     // 1 for the vector kernels this process runs (`avx2+fma`, `avx2` or `portable`).
     metrics::gauge!("t2g_vector_kernels", "kernels" => crate::simd::kernels().as_str()).set(1.0);
     if let Ok(loaded) = service.loaded() {
-        if let Ok(engine) = loaded.engine.read() {
-            let stats = engine.stats();
+        if let Some(stats) = loaded.index_stats() {
             metrics::gauge!("t2g_index_places").set(stats.places as f64);
             metrics::gauge!("t2g_index_tombstones").set(stats.tombstones as f64);
             metrics::gauge!("t2g_index_bytes_per_place").set(stats.bytes_per_place as f64);

@@ -21,6 +21,13 @@ pub struct ServerConfig {
     /// Threads of the CPU pool (GAT forwards, search, matched nodes, explanations); 0 =
     /// number of cores.
     pub cpu_workers: usize,
+    /// Queries waiting for a CPU worker at most; past it, a query is answered 503
+    /// `/problems/overloaded` with `Retry-After` at once. Writes and imports are never
+    /// refused: they wait.
+    pub max_queued: usize,
+    /// A query is also refused at once when those waiting would take longer than this to
+    /// clear at the recent per-query CPU time; 0 = no such bound.
+    pub max_queue_wait_ms: u64,
 }
 
 impl Default for ServerConfig {
@@ -32,6 +39,8 @@ impl Default for ServerConfig {
             json_logs: false,
             shutdown_grace_ms: 10_000,
             cpu_workers: 0,
+            max_queued: 256,
+            max_queue_wait_ms: 500,
         }
     }
 }
@@ -56,6 +65,10 @@ pub struct LimitsConfig {
     /// Fetching `image_url` frames: allowed at all, and how long to wait.
     pub allow_image_urls: bool,
     pub image_url_timeout_ms: u64,
+    /// Internal hosts and ranges `image_url` frames may reach, which are refused otherwise
+    /// (loopback, private, link-local, metadata…): `host`, `host:port`, `10.1.0.0/16`,
+    /// `10.1.2.3:8080`, `[fd12::/16]:443` (see `src/fetch/allowlist.rs`).
+    pub image_url_allowlist: Vec<String>,
 }
 
 impl Default for LimitsConfig {
@@ -70,6 +83,7 @@ impl Default for LimitsConfig {
             max_page: 1000,
             allow_image_urls: true,
             image_url_timeout_ms: 10_000,
+            image_url_allowlist: Vec::new(),
         }
     }
 }
@@ -112,15 +126,92 @@ impl Default for ModelsConfig {
     }
 }
 
-/// API keys; unset keys disable that check. Prefer the environment
+/// API keys; with none set the API is open. Prefer the environment
 /// (`T2G_AUTH__READ_KEY`, `T2G_AUTH__ADMIN_KEY`) to files.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AuthConfig {
-    /// Needed for queries, explanations and every GET (the admin key works too).
-    pub read_key: Option<String>,
-    /// Needed for writes: places, imports.
-    pub admin_key: Option<String>,
+    /// Needed for queries, explanations and every GET (the admin key works too); unset =
+    /// reads are open.
+    pub read_key: Option<ApiKey>,
+    /// Needed for writes: places, imports. Once any key is set, writes need this one: with
+    /// a read key alone the API is read-only.
+    pub admin_key: Option<ApiKey>,
+}
+
+impl AuthConfig {
+    /// The read key, if one is configured (an empty or blank one, as `T2G_AUTH__READ_KEY=`
+    /// in a compose file gives, is none).
+    pub fn read(&self) -> Option<&ApiKey> {
+        self.read_key.as_ref().filter(|k| !k.expose().is_empty())
+    }
+
+    /// The admin key, if one is configured.
+    pub fn admin(&self) -> Option<&ApiKey> {
+        self.admin_key.as_ref().filter(|k| !k.expose().is_empty())
+    }
+}
+
+/// An API key: compared in constant time, with surrounding white space ignored, and
+/// redacted in `Debug` (so in logs and panics). It serialises as itself, since the
+/// configuration layers merge through serde.
+#[derive(Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct ApiKey(String);
+
+impl ApiKey {
+    pub fn new(key: impl Into<String>) -> Self {
+        Self(key.into())
+    }
+
+    /// The key as compared: trimmed.
+    pub fn expose(&self) -> &str {
+        self.0.trim()
+    }
+
+    /// Whether `presented` is this key, in time independent of where they differ.
+    pub fn matches(&self, presented: &str) -> bool {
+        use subtle::ConstantTimeEq as _;
+        self.expose()
+            .as_bytes()
+            .ct_eq(presented.trim().as_bytes())
+            .into()
+    }
+}
+
+impl std::fmt::Debug for ApiKey {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("ApiKey(<redacted>)")
+    }
+}
+
+impl From<&str> for ApiKey {
+    fn from(key: &str) -> Self {
+        Self::new(key)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_are_trimmed_compared_whole_and_never_printed() {
+        let key = ApiKey::new("  s3cret\n");
+        assert!(key.matches("s3cret"));
+        assert!(key.matches(" s3cret "));
+        assert!(!key.matches("s3cre"));
+        assert!(!key.matches("s3cret2"));
+        assert!(!key.matches(""));
+        let auth = AuthConfig {
+            read_key: Some(key),
+            admin_key: Some(ApiKey::new("   ")),
+        };
+        let shown = format!("{auth:?} {:#?}", auth);
+        assert!(!shown.contains("s3cret"), "{shown}");
+        assert!(auth.read().is_some());
+        assert!(auth.admin().is_none(), "a blank key is no key");
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]

@@ -15,6 +15,13 @@
 //! requests leave, and under saturation one job in [`BACKGROUND_SHARE`] per worker, so that
 //! an import still moves while queries never stop.
 //!
+//! **Admission.** Query work can be refused at once instead of queued
+//! ([`CpuPool::run_admitted`]): when [`Admission::max_queued`] interactive jobs already wait,
+//! or when those waiting would take longer than [`Admission::max_wait`] to clear at the
+//! recent job time. An answer that comes too late is as useless as none, and a queue without
+//! bound turns a burst into seconds of latency for everyone; a refused client can retry or go
+//! to another replica. Writes and imports are never refused here: they wait.
+//!
 //! A job whose caller has gone while it waited (client disconnected, request timed out) is
 //! skipped: under overload, work nobody waits for would only delay the requests behind it.
 //!
@@ -24,6 +31,9 @@
 //! workers spin before they sleep, on cores the HTTP workers need.
 
 use std::panic::AssertUnwindSafe;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
 
 use tokio::runtime::Handle;
 use tokio::sync::oneshot;
@@ -37,6 +47,27 @@ pub enum PoolError {
     Stopped,
     #[error("a CPU job panicked: {0}")]
     Panicked(String),
+    /// Refused by admission control: the queue is full, or too slow to clear.
+    #[error("{0}")]
+    Overloaded(String),
+}
+
+/// When query work is refused rather than queued (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Admission {
+    /// Interactive jobs waiting at most (`server.max_queued`).
+    pub max_queued: usize,
+    /// Longest estimated wait for a worker (`server.max_queue_wait_ms`); zero = no bound.
+    pub max_wait: Duration,
+}
+
+impl Default for Admission {
+    fn default() -> Self {
+        Self {
+            max_queued: usize::MAX,
+            max_wait: Duration::ZERO,
+        }
+    }
 }
 
 /// Which queue a job waits in (see the module docs).
@@ -52,6 +83,9 @@ pub struct CpuPool {
     interactive: flume::Sender<Job>,
     background: flume::Sender<Job>,
     workers: usize,
+    admission: Admission,
+    /// Moving average of the interactive jobs' run times, in ns (weight 1/8 per job).
+    job_ns: Arc<AtomicU64>,
 }
 
 impl std::fmt::Debug for CpuPool {
@@ -112,6 +146,15 @@ impl CpuPool {
     /// Starts `workers` threads (at least one) in the runtime of `handle`, so that jobs may
     /// `block_on` its futures. They stop when the pool is dropped, after the queued jobs.
     pub fn start(workers: usize, handle: &Handle) -> std::io::Result<Self> {
+        Self::start_with(workers, handle, Admission::default())
+    }
+
+    /// [`start`](Self::start) with admission control for [`run_admitted`](Self::run_admitted).
+    pub fn start_with(
+        workers: usize,
+        handle: &Handle,
+        admission: Admission,
+    ) -> std::io::Result<Self> {
         let workers = workers.max(1);
         let (interactive, interactive_rx) = flume::unbounded::<Job>();
         let (background, background_rx) = flume::unbounded::<Job>();
@@ -132,7 +175,60 @@ impl CpuPool {
             interactive,
             background,
             workers,
+            admission,
+            job_ns: Arc::new(AtomicU64::new(0)),
         })
+    }
+
+    /// The recent run time of an interactive job.
+    pub fn recent_job_time(&self) -> Duration {
+        Duration::from_nanos(self.job_ns.load(Ordering::Relaxed))
+    }
+
+    /// How long a job queued now would wait for a worker, by the recent job time.
+    pub fn estimated_wait(&self) -> Duration {
+        let queued = self.queued() as u64;
+        Duration::from_nanos(
+            (queued * self.job_ns.load(Ordering::Relaxed)) / self.workers.max(1) as u64,
+        )
+    }
+
+    /// Why interactive work is refused now, if it is.
+    fn refusal(&self) -> Option<String> {
+        let Admission {
+            max_queued,
+            max_wait,
+        } = self.admission;
+        let queued = self.queued();
+        if queued >= max_queued {
+            return Some(format!(
+                "overloaded: {queued} requests already wait for a CPU worker \
+                 (server.max_queued = {max_queued}); retry later"
+            ));
+        }
+        let wait = self.estimated_wait();
+        if !max_wait.is_zero() && wait > max_wait {
+            return Some(format!(
+                "overloaded: the {queued} requests waiting for a CPU worker need about {} ms to \
+                 clear, more than server.max_queue_wait_ms = {}; retry later",
+                wait.as_millis(),
+                max_wait.as_millis()
+            ));
+        }
+        None
+    }
+
+    /// [`run`](Self::run), unless admission control refuses the job at once
+    /// ([`PoolError::Overloaded`]). For query work, which is worth nothing late.
+    pub async fn run_admitted<T, F>(&self, f: F) -> Result<T, PoolError>
+    where
+        T: Send + 'static,
+        F: FnOnce() -> T + Send + 'static,
+    {
+        if let Some(why) = self.refusal() {
+            return Err(PoolError::Overloaded(why));
+        }
+        self.run_in(Lane::Interactive, f).await
     }
 
     pub fn workers(&self) -> usize {
@@ -166,12 +262,26 @@ impl CpuPool {
         F: FnOnce() -> T + Send + 'static,
     {
         let (done, result) = oneshot::channel();
+        let job_ns = (lane == Lane::Interactive).then(|| self.job_ns.clone());
         let job: Job = Box::new(move || {
             if done.is_closed() {
                 return;
             }
+            let started = Instant::now();
             let outcome =
                 std::panic::catch_unwind(AssertUnwindSafe(f)).map_err(|p| panic_message(&*p));
+            if let Some(average) = job_ns {
+                let took = started.elapsed().as_nanos().min(u64::MAX as u128) as u64;
+                let old = average.load(Ordering::Relaxed);
+                // The first job sets the average; later ones move it by an eighth. Racing
+                // updates lose one sample, which an estimate can afford.
+                let new = if old == 0 {
+                    took
+                } else {
+                    (old - old / 8).saturating_add(took / 8)
+                };
+                average.store(new.max(1), Ordering::Relaxed);
+            }
             // The caller may be gone (request cancelled): nothing to hand the result to.
             let _ = done.send(outcome);
         });
@@ -272,6 +382,111 @@ mod tests {
         }
         let order = order.lock().expect("order").clone();
         (order, queues)
+    }
+
+    /// Occupies the pool's one worker until the returned sender is used or dropped.
+    async fn occupy(pool: &Arc<CpuPool>) -> std::sync::mpsc::Sender<()> {
+        let (started_tx, started_rx) = std::sync::mpsc::channel::<()>();
+        let (release_tx, release_rx) = std::sync::mpsc::channel::<()>();
+        let busy = pool.clone();
+        tokio::spawn(async move {
+            busy.run_in(Lane::Background, move || {
+                let _ = started_tx.send(());
+                let _ = release_rx.recv();
+            })
+            .await
+        });
+        tokio::task::spawn_blocking(move || started_rx.recv())
+            .await
+            .expect("blocking")
+            .expect("the job started");
+        release_tx
+    }
+
+    /// Queues `n` interactive jobs behind the busy worker, returning their tasks.
+    async fn queue(pool: &Arc<CpuPool>, n: usize) -> tokio::task::JoinSet<Result<(), PoolError>> {
+        let mut all = tokio::task::JoinSet::new();
+        let before = pool.queued();
+        for _ in 0..n {
+            let p = pool.clone();
+            all.spawn(async move { p.run_in(Lane::Interactive, || ()).await });
+        }
+        while pool.queued() < before + n {
+            tokio::task::yield_now().await;
+        }
+        all
+    }
+
+    /// Past `max_queued` waiting jobs, query work is refused at once; background work and
+    /// plain interactive work still queue, and once the queue drains, queries are admitted.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_full_queue_refuses_query_work_at_once() {
+        let admission = Admission {
+            max_queued: 2,
+            max_wait: Duration::ZERO,
+        };
+        let pool = Arc::new(CpuPool::start_with(1, &Handle::current(), admission).expect("pool"));
+        let release = occupy(&pool).await;
+        let mut waiting = queue(&pool, 1).await;
+        let admitted = {
+            let p = pool.clone();
+            tokio::spawn(async move { p.run_admitted(|| 7).await })
+        };
+        while pool.queued() < 2 {
+            tokio::task::yield_now().await;
+        }
+        match pool.run_admitted(|| 0).await {
+            Err(PoolError::Overloaded(why)) => {
+                assert!(why.contains("server.max_queued = 2"), "{why}")
+            }
+            other => panic!("expected a refusal, got {other:?}"),
+        }
+        let background = {
+            let p = pool.clone();
+            tokio::spawn(async move { p.run_in(Lane::Background, || 1).await })
+        };
+        release.send(()).expect("release");
+        while let Some(done) = waiting.join_next().await {
+            done.expect("task").expect("job");
+        }
+        assert_eq!(admitted.await.expect("task").expect("job"), 7);
+        assert_eq!(background.await.expect("task").expect("job"), 1);
+        assert_eq!(pool.run_admitted(|| 3).await.expect("admitted"), 3);
+    }
+
+    /// Query work is refused when the jobs waiting would take longer than `max_wait` at the
+    /// recent job time. The jobs sleep, so the recent time is at least their sleep on any
+    /// machine, and the estimate at least the bound.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_slow_queue_refuses_query_work_at_once() {
+        let admission = Admission {
+            max_queued: usize::MAX,
+            max_wait: Duration::from_millis(100),
+        };
+        let pool = Arc::new(CpuPool::start_with(1, &Handle::current(), admission).expect("pool"));
+        let sleep = Duration::from_millis(60);
+        for _ in 0..3 {
+            pool.run_admitted(move || std::thread::sleep(sleep))
+                .await
+                .expect("an empty queue admits");
+        }
+        assert!(pool.recent_job_time() >= sleep);
+        let release = occupy(&pool).await;
+        let mut waiting = queue(&pool, 2).await;
+        assert!(pool.estimated_wait() >= 2 * sleep);
+        match pool.run_admitted(|| ()).await {
+            Err(PoolError::Overloaded(why)) => {
+                assert!(why.contains("server.max_queue_wait_ms = 100"), "{why}")
+            }
+            other => panic!("expected a refusal, got {other:?}"),
+        }
+        release.send(()).expect("release");
+        while let Some(done) = waiting.join_next().await {
+            done.expect("task").expect("job");
+        }
+        pool.run_admitted(|| ())
+            .await
+            .expect("a drained queue admits");
     }
 
     /// With the worker busy, a queued interactive job runs before background jobs queued

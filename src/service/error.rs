@@ -26,6 +26,9 @@ pub enum ServiceError {
     /// Well-formed but invalid: bad graphs, unknown strategies, out-of-range values.
     #[error("{0}")]
     Invalid(String),
+    /// An `image_url` frame names an address clients may not reach (SSRF guard).
+    #[error("{0}")]
+    ImageUrlForbidden(String),
     /// The models or the index are still loading.
     #[error("the service is starting: {0}")]
     NotReady(String),
@@ -35,6 +38,9 @@ pub enum ServiceError {
         .0.as_millis()
     )]
     Timeout(std::time::Duration),
+    /// Refused by admission control: too much query work is waiting.
+    #[error("{0}")]
+    Overloaded(String),
     /// A dependency (VLM, LLM, database) is down or not configured.
     #[error("{0}")]
     Unavailable(String),
@@ -83,6 +89,7 @@ impl From<super::cpu_pool::PoolError> for ServiceError {
         match e {
             super::cpu_pool::PoolError::Stopped => Self::Unavailable("shutting down".into()),
             super::cpu_pool::PoolError::Panicked(_) => Self::Internal(e.to_string()),
+            super::cpu_pool::PoolError::Overloaded(why) => Self::Overloaded(why),
         }
     }
 }

@@ -333,7 +333,7 @@ impl Service {
         };
         let vectors = self.explanation_vectors(&inputs).await?;
         let done = self
-            .cpu(move |s| s.compute_explanation(inputs, vectors))
+            .cpu_admitted("explain", move |s| s.compute_explanation(inputs, vectors))
             .await?;
         let done = Arc::new(done);
         self.matches.remember_explained(done.clone());

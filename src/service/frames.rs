@@ -3,7 +3,6 @@
 
 use std::time::{Duration, Instant};
 
-use base64::Engine as _;
 use sha2::{Digest, Sha256};
 
 use super::Service;
@@ -11,6 +10,7 @@ use super::api::FrameIn;
 use super::config::ParserBackend;
 use super::error::ServiceError;
 use crate::caption::{CaptionCache, CaptionKey, ImageInput};
+use crate::fetch::{FetchError, FetchLimits};
 use crate::graph::SceneGraph;
 use crate::place::{FrameInput, PlaceError};
 use crate::store::{FrameKind, NewFrame, Store};
@@ -182,41 +182,30 @@ impl Service {
         if url.starts_with("data:") {
             return self.decode_image(index, url);
         }
-        if !(url.starts_with("http://") || url.starts_with("https://")) {
-            return Err(ServiceError::Invalid(format!(
-                "frames[{index}].image_url: only http(s) and data: URLs are accepted"
-            )));
-        }
-        let response = self
-            .http
-            .get(url)
-            .timeout(Duration::from_millis(limits.image_url_timeout_ms))
-            .send()
-            .await
-            .map_err(|e| ServiceError::BadGateway(format!("frames[{index}].image_url: {e}")))?;
-        if !response.status().is_success() {
-            return Err(ServiceError::BadGateway(format!(
-                "frames[{index}].image_url: the server answered {}",
-                response.status()
-            )));
-        }
-        let mut bytes = Vec::new();
-        let mut stream = response.bytes_stream();
-        use futures_util::StreamExt as _;
-        while let Some(chunk) = stream.next().await {
-            let chunk = chunk
-                .map_err(|e| ServiceError::BadGateway(format!("frames[{index}].image_url: {e}")))?;
-            if bytes.len() + chunk.len() > limits.max_image_bytes {
-                return Err(ServiceError::TooLarge(format!(
-                    "frames[{index}].image_url: more than limits.max_image_bytes = {}",
-                    limits.max_image_bytes
-                )));
+        let fetched = self
+            .images
+            .fetch(
+                url,
+                FetchLimits {
+                    timeout: Duration::from_millis(limits.image_url_timeout_ms),
+                    max_bytes: limits.max_image_bytes,
+                },
+            )
+            .await;
+        let field = format!("frames[{index}].image_url");
+        let bytes = fetched.map_err(|e| match e {
+            FetchError::Forbidden { .. } => {
+                ServiceError::ImageUrlForbidden(format!("{field}: {e}"))
             }
-            bytes.extend_from_slice(&chunk);
-        }
-        let encoded = base64::engine::general_purpose::STANDARD.encode(&bytes);
-        ImageInput::from_base64(&encoded)
-            .map_err(|e| ServiceError::Invalid(format!("frames[{index}].image_url: {e}")))
+            FetchError::BadUrl(_) => ServiceError::Invalid(format!("{field}: {e}")),
+            FetchError::TooLarge(_) => ServiceError::TooLarge(format!("{field}: {e}")),
+            FetchError::Resolve { .. }
+            | FetchError::Status(_)
+            | FetchError::TooManyRedirects
+            | FetchError::Timeout(_)
+            | FetchError::Transport(_) => ServiceError::BadGateway(format!("{field}: {e}")),
+        })?;
+        ImageInput::from_bytes(bytes).map_err(|e| ServiceError::Invalid(format!("{field}: {e}")))
     }
 
     async fn caption(

@@ -37,6 +37,34 @@ use models::Models;
 pub struct Loaded {
     pub models: Models,
     pub engine: RwLock<Engine>,
+    /// The index's statistics when last read without waiting ([`Loaded::index_stats`]).
+    last_stats: std::sync::Mutex<Option<crate::search::engine::EngineStats>>,
+}
+
+impl Loaded {
+    /// The index's statistics, without waiting for a writer: `/readyz` and `/metrics` run
+    /// on the async threads and must answer while an import batch holds the write lock.
+    /// During one, the figures are those of the last read.
+    pub fn index_stats(&self) -> Option<crate::search::engine::EngineStats> {
+        let mut last = self.last_stats.lock().ok()?;
+        if let Ok(engine) = self.engine.try_read() {
+            *last = Some(engine.stats());
+        }
+        *last
+    }
+
+    /// Places in the index, without waiting for a writer (as [`Self::index_stats`]).
+    pub fn index_len(&self) -> usize {
+        match self.engine.try_read() {
+            Ok(engine) => engine.len(),
+            Err(_) => self
+                .last_stats
+                .lock()
+                .ok()
+                .and_then(|s| s.map(|s| s.places))
+                .unwrap_or(0),
+        }
+    }
 }
 
 pub struct Service {
@@ -45,7 +73,8 @@ pub struct Service {
     pub builder: PlaceBuilder,
     pub captioner: Option<VlmCaptioner>,
     pub llm_parser: Option<LlmParser>,
-    pub http: reqwest::Client,
+    /// Fetches `image_url` frames, refusing internal addresses (SSRF).
+    pub images: crate::fetch::GuardedFetcher,
     /// Runs CPU-bound work (GAT, search, matched nodes, import batches), `cpu_workers` at
     /// a time.
     pub cpu: cpu_pool::CpuPool,
@@ -94,10 +123,17 @@ impl Service {
             builder,
             captioner,
             llm_parser,
-            http: reqwest::Client::builder()
-                .user_agent(concat!("t2g/", env!("CARGO_PKG_VERSION")))
-                .build()?,
-            cpu: cpu_pool::CpuPool::start(workers, &tokio::runtime::Handle::current())?,
+            images: crate::fetch::GuardedFetcher::new(crate::fetch::Allowlist::parse(
+                &config.limits.image_url_allowlist,
+            )?),
+            cpu: cpu_pool::CpuPool::start_with(
+                workers,
+                &tokio::runtime::Handle::current(),
+                cpu_pool::Admission {
+                    max_queued: config.server.max_queued,
+                    max_wait: Duration::from_millis(config.server.max_queue_wait_ms),
+                },
+            )?,
             imports: imports::ImportRunner::default(),
             matches,
             embed_queue: embed_queue::EmbedQueue::default(),
@@ -135,6 +171,7 @@ impl Service {
             .set(Loaded {
                 models,
                 engine: RwLock::new(engine),
+                last_stats: std::sync::Mutex::new(None),
             })
             .is_err()
         {
@@ -207,6 +244,27 @@ impl Service {
         F: FnOnce(&Self) -> Result<T, ServiceError> + Send + 'static,
     {
         self.cpu_in(cpu_pool::Lane::Interactive, f).await
+    }
+
+    /// [`cpu`](Self::cpu) for query work, which admission control may refuse at once
+    /// (`server.max_queued`, `server.max_queue_wait_ms`: 503 `/problems/overloaded`).
+    pub async fn cpu_admitted<T, F>(
+        self: &Arc<Self>,
+        work: &'static str,
+        f: F,
+    ) -> Result<T, ServiceError>
+    where
+        T: Send + 'static,
+        F: FnOnce(&Self) -> Result<T, ServiceError> + Send + 'static,
+    {
+        let this = self.clone();
+        match self.cpu.run_admitted(move || f(&this)).await {
+            Err(cpu_pool::PoolError::Overloaded(why)) => {
+                metrics::counter!("t2g_overloaded_total", "work" => work).increment(1);
+                Err(ServiceError::Overloaded(why))
+            }
+            other => other?,
+        }
     }
 
     /// [`cpu`](Self::cpu) in the given lane (imports: [`cpu_pool::Lane::Background`], in

@@ -154,7 +154,7 @@ impl Service {
         // Embedding, search and the candidates' matched nodes in one trip to the CPU pool;
         // full explanations are computed when asked for (`GET /explain`).
         let (scored, ranked) = self
-            .cpu(move |s| {
+            .cpu_admitted("query", move |s| {
                 let mut scored = s.score(
                     ticket,
                     &for_cpu.graph,

@@ -21,11 +21,7 @@ pub async fn healthz() -> axum::Json<Health> {
 #[utoipa::path(get, path = "/readyz", tag = "health",
     responses((status = 200, body = Readiness), (status = 503, body = Readiness)))]
 pub async fn readyz(State(service): State<Arc<Service>>) -> impl IntoResponse {
-    let places = service
-        .loaded()
-        .ok()
-        .and_then(|l| l.engine.read().ok().map(|e| e.len()))
-        .unwrap_or(0);
+    let places = service.loaded().map_or(0, |l| l.index_len());
     let ready = service.is_ready();
     let status = if ready {
         StatusCode::OK
