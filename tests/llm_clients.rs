@@ -67,10 +67,11 @@ async fn caption_sends_one_image_part_with_the_exact_bytes_and_auth() {
     server.push(Reply::chat(
         "  From left to right, the features are: 1. A red brick church; 2. A gas station.\n",
     ));
-    let key_var = "T2G_TEST_KEY_CAPTION_SUCCESS";
-    // SAFETY: this variable name is used by this test only; std serialises its own
-    // environment accesses.
-    unsafe { std::env::set_var(key_var, "sk-test-123") };
+    // The key is read from the environment at each call. Setting a variable here would race
+    // with the tests running beside this one (`set_var` is unsound with other threads), so
+    // the test names one cargo sets for every test process.
+    let key_var = "CARGO_PKG_NAME";
+    let key = std::env::var(key_var).expect("cargo sets CARGO_PKG_NAME for tests");
     let vlm = captioner(ChatConfig {
         api_key_env: key_var.into(),
         ..config(&base_url, "test-vlm")
@@ -90,7 +91,10 @@ async fn caption_sends_one_image_part_with_the_exact_bytes_and_auth() {
     let request = &requests[0];
     assert_eq!(request.path, "/v1/chat/completions");
     assert_eq!(request.model(), Some("test-vlm"));
-    assert_eq!(request.header("authorization"), Some("Bearer sk-test-123"));
+    assert_eq!(
+        request.header("authorization"),
+        Some(format!("Bearer {key}").as_str())
+    );
     assert_eq!(request.header("content-type"), Some("application/json"));
     assert_eq!(request.body["temperature"], json!(0.0));
     assert_eq!(request.body["stream"], json!(false));

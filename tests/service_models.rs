@@ -77,6 +77,54 @@ async fn image_frames_are_captioned_once_and_indexed() {
     app.stop().await;
 }
 
+/// The image frames of one request are captioned side by side, up to
+/// `vlm.max_concurrency`, and their captions keep the frames' order.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn image_frames_are_captioned_side_by_side_in_order() {
+    const COLOURS: [&str; 6] = ["red", "blue", "green", "yellow", "white", "black"];
+    let (vlm, base_url) = OpenAiServer::start().await;
+    vlm.respond_with(|request| {
+        // The seed byte of `jpeg(seed)` picks the caption.
+        let url = request.image_urls().pop().unwrap_or_default();
+        let data = url.rsplit(',').next().unwrap_or_default();
+        let bytes = base64::engine::general_purpose::STANDARD
+            .decode(data)
+            .unwrap_or_default();
+        let seed = bytes.get(11).copied().unwrap_or(0) as usize;
+        Reply::chat(format!(
+            "A {} brick church with a tall steeple.",
+            COLOURS[seed % COLOURS.len()]
+        ))
+        // Long enough that every caption of the request starts before the first ends.
+        .with_delay(std::time::Duration::from_millis(400))
+    });
+    let dir = tempfile::tempdir().expect("tmp");
+    let app = TestApp::spawn(dir.path(), |c| {
+        c.vlm.base_url = base_url.clone();
+        c.vlm.model = "test-vlm".into();
+        c.vlm.max_retries = 0;
+        c.vlm.max_concurrency = 3;
+    })
+    .await;
+    let frames: Vec<_> = (0..6u8).map(|seed| json!({"image": jpeg(seed)})).collect();
+    let (status, place) = app
+        .post_json(
+            "/places",
+            &json!({"key": "six", "location": {"lat": 1.0, "lon": 1.0}, "frames": frames}),
+        )
+        .await;
+    assert_eq!(status, 201, "{place}");
+    assert_eq!(vlm.request_count(), 6);
+    assert_eq!(vlm.max_in_flight(), 3, "three at a time, never more");
+    for (i, colour) in COLOURS.iter().enumerate() {
+        let description = place["frames"][i]["description"]
+            .as_str()
+            .unwrap_or_default();
+        assert!(description.contains(colour), "frame {i}: {description}");
+    }
+    app.stop().await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_vlm_that_is_down_is_a_503_and_bad_output_a_502() {
     let (vlm, base_url) = OpenAiServer::start().await;

@@ -27,13 +27,6 @@ pub fn run_serve(args: ServeArgs, mut config: Config) -> anyhow::Result<()> {
         config.server.data_dir = dir;
     }
     init_logging(config.server.json_logs);
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        // Requests run in parallel already (server.cpu_workers at a time): a GAT forward
-        // spreading over every core as well only oversubscribes them (measured: 83 → 103
-        // queries/s in scripts/load-test.sh).
-        // SAFETY: no other thread exists yet; the runtime and every pool start below.
-        unsafe { std::env::set_var("RAYON_NUM_THREADS", "1") };
-    }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()

@@ -94,12 +94,16 @@ async fn method_not_allowed() -> ServiceError {
 
 /// Answers `server.request_timeout_ms` after a request started with problem JSON (503,
 /// `/problems/timeout`, `Retry-After`), dropping the handler: work it queued on the CPU pool
-/// is skipped if it has not started.
+/// is skipped if it has not started. Import uploads are exempt: they go at the client's
+/// pace, under `limits.import_idle_timeout_ms` instead.
 async fn time_limit(
     State(limit): State<Duration>,
     request: axum::extract::Request,
     next: Next,
 ) -> Response {
+    if request.method() == axum::http::Method::POST && request.uri().path() == "/imports" {
+        return next.run(request).await;
+    }
     match tokio::time::timeout(limit, next.run(request)).await {
         Ok(response) => response,
         Err(_) => {

@@ -60,6 +60,9 @@ pub struct LimitsConfig {
     pub max_import_bytes: u64,
     /// Longest line of an import.
     pub max_import_line_bytes: usize,
+    /// An import upload may take as long as it needs (it is outside
+    /// `server.request_timeout_ms`), but is discarded (408) after this long without data.
+    pub import_idle_timeout_ms: u64,
     /// Largest page of `GET /places`.
     pub max_page: u32,
     /// Fetching `image_url` frames: allowed at all, and how long to wait.
@@ -80,6 +83,7 @@ impl Default for LimitsConfig {
             max_query_text_bytes: 8 * 1024,
             max_import_bytes: 4 * 1024 * 1024 * 1024,
             max_import_line_bytes: 4 * 1024 * 1024,
+            import_idle_timeout_ms: 30_000,
             max_page: 1000,
             allow_image_urls: true,
             image_url_timeout_ms: 10_000,

@@ -23,6 +23,9 @@ pub enum ServiceError {
     TooLarge(String),
     #[error("{0}")]
     UnsupportedMediaType(String),
+    /// An upload stalled past its idle timeout.
+    #[error("{0}")]
+    UploadIdle(String),
     /// Well-formed but invalid: bad graphs, unknown strategies, out-of-range values.
     #[error("{0}")]
     Invalid(String),

@@ -3,6 +3,7 @@
 
 use std::time::{Duration, Instant};
 
+use futures_util::{StreamExt as _, TryStreamExt as _};
 use sha2::{Digest, Sha256};
 
 use super::Service;
@@ -27,6 +28,7 @@ pub struct ResolvedFrame {
 /// Per-stage time spent resolving frames.
 #[derive(Debug, Default, Clone, Copy)]
 pub struct FrameTimings {
+    /// Wall time of fetching and captioning the image frames (side by side).
     pub caption: Duration,
 }
 
@@ -92,7 +94,10 @@ impl Service {
                 limits.max_frames
             )));
         }
-        let mut out = Vec::with_capacity(frames.len());
+        // Descriptions and graphs are ready at once; images are fetched and captioned
+        // below, side by side.
+        let mut out: Vec<Option<ResolvedFrame>> = Vec::with_capacity(frames.len());
+        let mut images = Vec::new();
         for (index, frame) in frames.iter().enumerate() {
             let given = [
                 frame.image.is_some(),
@@ -111,7 +116,7 @@ impl Service {
             }
             let id = frame.id.clone();
             if let Some(text) = &frame.description {
-                out.push(ResolvedFrame {
+                out.push(Some(ResolvedFrame {
                     input: FrameInput::Description {
                         id,
                         description: text.clone(),
@@ -119,37 +124,67 @@ impl Service {
                     kind: FrameKind::Description,
                     image_sha256: None,
                     captioner: None,
-                });
+                }));
             } else if let Some(value) = &frame.graph {
                 let graph: SceneGraph = serde_json::from_value(value.clone())
                     .map_err(|e| ServiceError::Invalid(format!("frames[{index}].graph: {e}")))?;
-                out.push(ResolvedFrame {
+                out.push(Some(ResolvedFrame {
                     input: FrameInput::Graph { id, graph },
                     kind: FrameKind::Graph,
                     image_sha256: None,
                     captioner: None,
-                });
+                }));
             } else {
-                let image = match (&frame.image, &frame.image_url) {
-                    (Some(b64), _) => self.decode_image(index, b64)?,
-                    (None, Some(url)) => self.fetch_image(index, url).await?,
-                    (None, None) => unreachable!("exactly one field is set"),
-                };
-                let started = Instant::now();
-                let (text, sha, model) = self.caption(index, &image).await?;
-                timings.caption += started.elapsed();
-                out.push(ResolvedFrame {
-                    input: FrameInput::Description {
-                        id,
-                        description: text,
-                    },
-                    kind: FrameKind::Image,
-                    image_sha256: Some(sha),
-                    captioner: Some(model),
-                });
+                if self.captioner.is_none() {
+                    return Err(ServiceError::Invalid(format!(
+                        "frames[{index}]: image frames need a VLM captioner, and none is \
+                         configured: set vlm.base_url and vlm.model (or send descriptions or \
+                         graphs)"
+                    )));
+                }
+                images.push(index);
+                out.push(None);
             }
         }
-        Ok(out)
+        if !images.is_empty() {
+            // Up to vlm.max_concurrency at once (the VLM client holds to it as well); the
+            // first failure in frame order is the answer, and the rest are dropped.
+            let started = Instant::now();
+            let concurrency = self.config.vlm.max_concurrency.max(1);
+            let captioned: Vec<(usize, ResolvedFrame)> = futures_util::stream::iter(images)
+                .map(|index| async move {
+                    let frame = &frames[index];
+                    let image = match (&frame.image, &frame.image_url) {
+                        (Some(b64), _) => self.decode_image(index, b64)?,
+                        (_, Some(url)) => self.fetch_image(index, url).await?,
+                        (None, None) => {
+                            return Err(ServiceError::internal("an image frame without an image"));
+                        }
+                    };
+                    let (text, sha, model) = self.caption(index, &image).await?;
+                    Ok((
+                        index,
+                        ResolvedFrame {
+                            input: FrameInput::Description {
+                                id: frame.id.clone(),
+                                description: text,
+                            },
+                            kind: FrameKind::Image,
+                            image_sha256: Some(sha),
+                            captioner: Some(model),
+                        },
+                    ))
+                })
+                .buffered(concurrency)
+                .try_collect()
+                .await?;
+            // Fetching and captioning, as the request waited for them.
+            timings.caption += started.elapsed();
+            for (index, frame) in captioned {
+                out[index] = Some(frame);
+            }
+        }
+        Ok(out.into_iter().flatten().collect())
     }
 
     fn decode_image(&self, index: usize, text: &str) -> Result<ImageInput, ServiceError> {

@@ -88,11 +88,26 @@ impl Service {
         let mut file = tokio::fs::File::create(&part)
             .await
             .map_err(ServiceError::internal)?;
+        // Removes the spool file however this ends short of a job: an error, or the request
+        // future dropped when the client goes away.
+        let mut spooled = SpoolGuard(Some(part.clone()));
         let limit = self.config.limits.max_import_bytes;
+        let idle_ms = self.config.limits.import_idle_timeout_ms;
+        let idle = std::time::Duration::from_millis(idle_ms);
         let max_line = self.config.limits.max_import_line_bytes;
         let (mut size, mut lines, mut last, mut line_len) = (0u64, 0i64, b'\n', 0usize);
         let result: Result<(), ServiceError> = async {
-            while let Some(chunk) = body.next().await {
+            // The upload may take as long as the client needs (it is outside
+            // `server.request_timeout_ms`), but not stall.
+            while let Some(chunk) = tokio::time::timeout(idle, body.next())
+                .await
+                .map_err(|_| {
+                    ServiceError::UploadIdle(format!(
+                        "import: no data for {idle_ms} ms (limits.import_idle_timeout_ms) \
+                         after {size} bytes; the upload was discarded"
+                    ))
+                })?
+            {
                 let chunk = chunk.map_err(|e| ServiceError::BadRequest(format!("upload: {e}")))?;
                 size += chunk.len() as u64;
                 if size > limit {
@@ -134,17 +149,14 @@ impl Service {
         }
         .await;
         drop(file);
-        if let Err(e) = result {
-            let _ = tokio::fs::remove_file(&part).await;
-            return Err(e);
-        }
+        result?;
         if size == 0 {
-            let _ = tokio::fs::remove_file(&part).await;
             return Err(ServiceError::Invalid("import: the body is empty".into()));
         }
         tokio::fs::rename(&part, &path)
             .await
             .map_err(ServiceError::internal)?;
+        spooled.0 = None;
         let job = self
             .store
             .create_job(&NewJob {
@@ -172,6 +184,10 @@ impl Service {
                     .set_job_status(&id, JobStatus::Failed, Some(&e.to_string()))
                     .await;
                 metrics::counter!("t2g_imports_total", "event" => "failed").increment(1);
+            }
+            // A finished job needs no cancellation mark.
+            if let Ok(mut c) = this.imports.cancelled.lock() {
+                c.remove(&id);
             }
         });
         if let Ok(mut running) = self.imports.running.lock() {
@@ -436,6 +452,45 @@ impl Service {
         self.store.cancel_job(id).await?;
         self.import_status(id).await
     }
+}
+
+/// Deletes the spool file of an upload that did not become a job, unless disarmed.
+struct SpoolGuard(Option<PathBuf>);
+
+impl Drop for SpoolGuard {
+    fn drop(&mut self) {
+        if let Some(path) = self.0.take()
+            && let Err(e) = std::fs::remove_file(&path)
+            && e.kind() != std::io::ErrorKind::NotFound
+        {
+            tracing::warn!(path = %path.display(), error = %e, "could not remove a cut-off upload");
+        }
+    }
+}
+
+/// Removes the `*.part` files of uploads a previous process was receiving when it died: no
+/// job refers to them, and nobody can finish them. Runs before the service accepts imports.
+pub async fn sweep_spool(service: &Service) -> std::io::Result<usize> {
+    let mut entries = match tokio::fs::read_dir(service.spool_dir()).await {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(e) => return Err(e),
+    };
+    let mut removed = 0;
+    while let Some(entry) = entries.next_entry().await? {
+        let path = entry.path();
+        if path.extension().is_some_and(|x| x == "part") {
+            tokio::fs::remove_file(&path).await?;
+            removed += 1;
+        }
+    }
+    if removed > 0 {
+        tracing::info!(
+            files = removed,
+            "removed uploads cut off by the last shutdown"
+        );
+    }
+    Ok(removed)
 }
 
 /// Restarts every job a previous process left queued or running.

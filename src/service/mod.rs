@@ -159,6 +159,7 @@ impl Service {
             )
         })
         .await??;
+        imports::sweep_spool(self).await?;
         let engine = index::rebuild(self, &models).await?;
         tracing::info!(
             places = engine.len(),

@@ -128,24 +128,28 @@ impl Service {
             .flatten()
             .collect();
         metrics::histogram!("t2g_embed_seconds").record(started.elapsed().as_secs_f64());
-        Ok(places
+        // A graph that does not serialise is an error, never a null graph stored in its place.
+        places
             .into_iter()
             .zip(embeddings)
-            .map(|(p, e)| PreparedPlace {
-                new: NewPlace {
-                    traversal: p.traversal,
-                    key: p.key,
-                    lat: p.location.lat,
-                    lon: p.location.lon,
-                    graph: serde_json::to_value(&p.graph).unwrap_or_default(),
-                    stats: serde_json::to_value(stats(&p.graph)).unwrap_or_default(),
-                    frames: p.frames,
-                    embedding: Some((model_id.clone(), e)),
-                },
-                graph: p.graph,
-                frame_graphs: p.frame_graphs,
+            .map(|(p, e)| {
+                Ok(PreparedPlace {
+                    new: NewPlace {
+                        traversal: p.traversal,
+                        key: p.key,
+                        lat: p.location.lat,
+                        lon: p.location.lon,
+                        graph: serde_json::to_value(&p.graph).map_err(ServiceError::internal)?,
+                        stats: serde_json::to_value(stats(&p.graph))
+                            .map_err(ServiceError::internal)?,
+                        frames: p.frames,
+                        embedding: Some((model_id.clone(), e)),
+                    },
+                    graph: p.graph,
+                    frame_graphs: p.frame_graphs,
+                })
             })
-            .collect())
+            .collect()
     }
 
     /// Adds or replaces the stored place in the in-memory index (call once the place is
