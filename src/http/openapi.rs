@@ -5,8 +5,8 @@ use utoipa::OpenApi;
 use super::error::Problem;
 use super::routes;
 use crate::search::{GeoEvidence, GeoMode, GeoPrior};
+use crate::service::api::MatchExplanation;
 use crate::service::api::*;
-use crate::service::query::MatchExplanation;
 
 #[derive(OpenApi)]
 #[openapi(

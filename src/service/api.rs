@@ -8,7 +8,9 @@ use crate::graph::SceneGraph;
 use crate::graph::stats::GraphStats;
 use crate::search::alpha::AlphaChoice;
 use crate::search::rerank::RankBreakdown;
-use crate::search::{GeoEvidence, GeoPrior, Ranking, ScoreBreakdown, SearchMode};
+use crate::search::{
+    Explanation, GeoEvidence, GeoPrior, PlaceMeta, Ranking, ScoreBreakdown, SearchMode,
+};
 use crate::traversal::Location;
 
 /// One frame: exactly one of `image` (base64 or a `data:` URI), `image_url`, `description`
@@ -269,4 +271,26 @@ pub struct Readiness {
 pub struct ExplainParams {
     /// `json` (default) or `dot` (Graphviz).
     pub format: Option<String>,
+}
+
+/// What `GET /explain/{match_id}` returns; stored with the match.
+#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct MatchExplanation {
+    pub match_id: String,
+    pub query_id: String,
+    pub rank: usize,
+    #[schema(value_type = Object)]
+    pub place: PlaceMeta,
+    #[schema(value_type = Object)]
+    pub alpha: AlphaChoice,
+    #[schema(value_type = Object)]
+    pub explanation: Explanation,
+    /// The learned ranking's score parts, when it ranked this match (its summary says so).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Object>)]
+    pub ranking: Option<RankBreakdown>,
+    #[schema(value_type = Object)]
+    pub query_graph: SceneGraph,
+    #[schema(value_type = Object)]
+    pub place_graph: SceneGraph,
 }

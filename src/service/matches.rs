@@ -18,8 +18,8 @@ use std::sync::{Arc, Mutex};
 use lru::LruCache;
 use tokio::sync::{mpsc, oneshot};
 
-use super::explained::{MatchSeedRef, PlaceGraph};
-use super::query::MatchExplanation;
+use super::api::MatchExplanation;
+use super::place_graphs::{MatchSeedRef, PlaceGraph};
 use crate::graph::SceneGraph;
 use crate::search::alpha::AlphaChoice;
 use crate::search::rerank::RankBreakdown;

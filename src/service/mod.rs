@@ -16,6 +16,7 @@ pub mod imports;
 pub mod index;
 pub mod matches;
 pub mod models;
+pub mod place_graphs;
 pub mod places;
 pub mod query;
 
@@ -83,7 +84,7 @@ pub struct Service {
     /// Query graphs waiting for their embedding, computed together.
     pub embed_queue: embed_queue::EmbedQueue,
     /// Place graphs of recent results, parsed.
-    pub place_graphs: explained::PlaceGraphCache,
+    pub place_graphs: place_graphs::PlaceGraphCache,
     loaded: OnceLock<Loaded>,
     load_error: OnceLock<String>,
     started: Instant,
@@ -137,7 +138,7 @@ impl Service {
             imports: imports::ImportRunner::default(),
             matches,
             embed_queue: embed_queue::EmbedQueue::default(),
-            place_graphs: explained::PlaceGraphCache::default(),
+            place_graphs: place_graphs::PlaceGraphCache::default(),
             loaded: OnceLock::new(),
             load_error: OnceLock::new(),
             started: Instant::now(),

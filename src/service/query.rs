@@ -4,9 +4,8 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use serde::{Deserialize, Serialize};
-
 use super::Service;
+use super::api::MatchExplanation;
 use super::api::{FrameIn, QueryIn, QueryOut, Timings};
 use super::embed_queue::Ticket;
 use super::error::ServiceError;
@@ -14,34 +13,11 @@ use super::frames::FrameTimings;
 use super::matches::RecentQuery;
 use crate::graph::SceneGraph;
 use crate::graph::stats::stats;
-use crate::search::alpha::{AlphaChoice, AlphaStrategy};
-use crate::search::rerank::RankBreakdown;
-use crate::search::{EngineQuery, Explanation, Hit, PlaceMeta, Ranking, SearchFilter, SearchMode};
+use crate::search::alpha::AlphaStrategy;
+use crate::search::{EngineQuery, Hit, Ranking, SearchFilter, SearchMode};
 
 /// Candidates returned when a query names no `k`.
 pub const DEFAULT_K: usize = 10;
-
-/// What `GET /explain/{match_id}` returns; stored with the match.
-#[derive(Debug, Clone, Serialize, Deserialize, utoipa::ToSchema)]
-pub struct MatchExplanation {
-    pub match_id: String,
-    pub query_id: String,
-    pub rank: usize,
-    #[schema(value_type = Object)]
-    pub place: PlaceMeta,
-    #[schema(value_type = Object)]
-    pub alpha: AlphaChoice,
-    #[schema(value_type = Object)]
-    pub explanation: Explanation,
-    /// The learned ranking's score parts, when it ranked this match (its summary says so).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    #[schema(value_type = Option<Object>)]
-    pub ranking: Option<RankBreakdown>,
-    #[schema(value_type = Object)]
-    pub query_graph: SceneGraph,
-    #[schema(value_type = Object)]
-    pub place_graph: SceneGraph,
-}
 
 struct Scored {
     hits: Vec<Hit>,

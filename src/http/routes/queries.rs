@@ -8,8 +8,8 @@ use axum::response::{IntoResponse, Response};
 
 use crate::http::error::Problem;
 use crate::http::extract::{Json, Path, Query};
+use crate::service::api::MatchExplanation;
 use crate::service::api::{ExplainParams, QueryIn, QueryOut};
-use crate::service::query::MatchExplanation;
 use crate::service::{Service, ServiceError};
 
 /// Where is this? Frames (fleet) or free text (operator) → ranked places.
