@@ -18,6 +18,9 @@
 #                 as a second traversal (the index grows from 5001 to 10002 places; their
 #                 phrases are stored, as for a fleet re-driving a mapped city): p99 against
 #                 novel-texts', whether any query was refused, how far the import got
+#   burst         600 of the texts at once, 192 connections (T2G_LOAD_BURST_CONNECTIONS), on
+#                 a fresh server with the shipped admission control: every answer must be
+#                 200, or 503 with Retry-After (shed); p99 of the 200s
 #
 #   scripts/load-test.sh                       # build, import, every phase, report
 #   T2G_LOAD_RUNS=3 scripts/load-test.sh       # each query phase 3 times, medians reported
@@ -39,7 +42,8 @@ data=../shared/data/street360loc
 port=${T2G_LOAD_PORT:-18080}
 connections=${T2G_LOAD_CONNECTIONS:-16}
 runs=${T2G_LOAD_RUNS:-1}
-phases=${T2G_LOAD_PHASES:-import novel-frames novel-texts warm-texts during-import}
+phases=${T2G_LOAD_PHASES:-import novel-frames novel-texts warm-texts during-import burst}
+burst_connections=${T2G_LOAD_BURST_CONNECTIONS:-192}
 for f in val-queries.jsonl train-all.jsonl; do
   [ -f "$data/$f" ] || { echo "load-test: $data/$f not found" >&2; exit 1; }
 done
@@ -156,6 +160,10 @@ for run in $(seq 1 "$runs"); do
         load "$phase-$run" "$dir/texts.jsonl" "$connections"
         curl -sf "$base/metrics" | grep -E '^t2g_index_places ' > "$out/$phase-$run.places" || true
         wait "$importer" ;;
+      burst)
+        cp -r "$template" "$dir/data"; start "$dir/data"
+        head -n 600 "$dir/texts.jsonl" > "$dir/burst.jsonl"
+        load "$phase-$run" "$dir/burst.jsonl" "$burst_connections" ;;
       *) echo "load-test: unknown phase $phase" >&2; exit 2 ;;
     esac
     stop
@@ -183,11 +191,16 @@ for phase in phases:
         codes = r["status_codes"]
         ok = sum(n for c, n in codes.items() if c.startswith("2"))
         no_object = codes.get("422", 0)
-        bad = sum(n for c, n in codes.items() if not c.startswith("2") and c != "422")
+        # In the burst, a 503 with Retry-After is the service shedding load, as it should.
+        shed = codes.get("503", 0) - r.get("unavailable_without_retry_after", 0) if phase == "burst" else 0
+        bad = sum(n for c, n in codes.items() if not c.startswith("2") and c != "422") - shed
         errors = r["error_count"]
         st = r["service_stage_median_ms"]
         stages = " ".join(f"{k[:-3]} {st[k]:.1f}" for k in ("parse_ms", "encode_ms", "search_ms", "explain_ms", "total_ms") if k in st)
         extra = ""
+        if phase == "burst":
+            okp = r["ok_latency_ms"]
+            extra = f"; shed 503 + Retry-After: {shed}; the 200s: p50 {okp['p50']:.1f} p99 {okp['p99']:.1f} max {okp['max']:.1f} ms"
         if phase == "during-import":
             places, secs = open(os.path.join(out, f"{phase}-{run}.import")).read().split()
             at_end = open(os.path.join(out, f"{phase}-{run}.places")).read().split()[-1:] or ["?"]

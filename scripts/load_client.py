@@ -7,8 +7,9 @@ Every body is sent exactly once, in file order, each connection taking the next 
 (load generators such as oha draw bodies at random with replacement, which replays some and
 never sends others: replayed bodies hit the service's caches). Writes a JSON report: count,
 wall seconds, requests/s, latency percentiles in ms (p50, p90, p99, max), status codes, and
-the medians of the service's own stage timings (`timings` in each answer). Standard library
-only.
+the medians of the service's own stage timings (`timings` in each answer), the latency
+percentiles of the 200s alone, and how many 503s came without `Retry-After`. Standard
+library only.
 """
 
 import http.client
@@ -34,6 +35,7 @@ def main():
     lock = threading.Lock()
     state = {"next": 0}
     latencies, codes, errors, stages = [], {}, [], {}
+    ok_latencies, no_retry_after = [], [0]
 
     def worker():
         conn = http.client.HTTPConnection(target.hostname, target.port, timeout=60)
@@ -63,6 +65,10 @@ def main():
                     pass
             with lock:
                 latencies.append(elapsed * 1e3)
+                if resp.status == 200:
+                    ok_latencies.append(elapsed * 1e3)
+                if resp.status == 503 and resp.getheader("retry-after") is None:
+                    no_retry_after[0] += 1
                 codes[str(resp.status)] = codes.get(str(resp.status), 0) + 1
                 for k, v in timings.items():
                     stages.setdefault(k, []).append(v)
@@ -76,6 +82,7 @@ def main():
         t.join()
     wall = time.perf_counter() - started
     latencies.sort()
+    ok_latencies.sort()
     report = {
         "requests": len(latencies),
         "seconds": wall,
@@ -86,7 +93,13 @@ def main():
             "p99": percentile(latencies, 99),
             "max": latencies[-1] if latencies else None,
         },
+        "ok_latency_ms": {
+            "p50": percentile(ok_latencies, 50),
+            "p99": percentile(ok_latencies, 99),
+            "max": ok_latencies[-1] if ok_latencies else None,
+        },
         "status_codes": codes,
+        "unavailable_without_retry_after": no_retry_after[0],
         "errors": errors[:20],
         "error_count": len(errors),
         "service_stage_median_ms": {k: statistics.median(v) for k, v in sorted(stages.items())},
