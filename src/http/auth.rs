@@ -68,12 +68,12 @@ fn allowed(auth: &AuthConfig, request: &Request) -> Result<(), ServiceError> {
             (None, None) => Ok(()),
             // A read key alone makes the API read-only, rather than leaving writes open.
             (None, Some(_)) => Err(ServiceError::Forbidden(
-                "write: writes need auth.admin_key, and only auth.read_key is configured, so \
-                 the API is read-only",
+                "writes need auth.admin_key, and only auth.read_key is configured: the API is \
+                 read-only",
             )),
             (Some(_), _) if is(admin_key) => Ok(()),
             (Some(_), _) if is(read_key) => Err(ServiceError::Forbidden(
-                "write: the read key cannot change places or imports",
+                "the read key cannot change places or imports: writes need the admin key",
             )),
             (Some(_), _) => Err(ServiceError::Unauthorized),
         },

@@ -82,10 +82,13 @@ impl ServiceError {
 impl IntoResponse for ServiceError {
     fn into_response(self) -> Response {
         let status = self.status();
-        if status.is_server_error() {
-            tracing::error!(error = %self, "request failed");
-        } else {
-            tracing::debug!(error = %self, "request refused");
+        match self {
+            // Shedding is the service working as configured, and counted in
+            // `t2g_overloaded_total`: one error line per refused request would flood the log
+            // exactly when it matters.
+            Self::Overloaded(_) => tracing::debug!(error = %self, "request shed"),
+            _ if status.is_server_error() => tracing::error!(error = %self, "request failed"),
+            _ => tracing::debug!(error = %self, "request refused"),
         }
         let mut response = (status, Json(self.problem())).into_response();
         let headers = response.headers_mut();

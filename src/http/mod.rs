@@ -72,7 +72,13 @@ pub fn router(service: Arc<Service>) -> Router {
         .layer(axum::middleware::from_fn_with_state(timeout, time_limit))
         .layer(PropagateRequestIdLayer::new(REQUEST_ID))
         .layer(
-            TraceLayer::new_for_http().make_span_with(|request: &Request<_>| {
+            // 5xx are logged where they are made (`http::error`), with their cause; the trace
+            // layer's own line for each is a warning, not a second error.
+            TraceLayer::new_for_http()
+                .on_failure(
+                    tower_http::trace::DefaultOnFailure::new().level(tracing::Level::WARN),
+                )
+                .make_span_with(|request: &Request<_>| {
                 let id = request
                     .headers()
                     .get(REQUEST_ID)

@@ -32,7 +32,6 @@
 
 use std::panic::AssertUnwindSafe;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use tokio::runtime::Handle;
@@ -84,8 +83,8 @@ pub struct CpuPool {
     background: flume::Sender<Job>,
     workers: usize,
     admission: Admission,
-    /// Moving average of the interactive jobs' run times, in ns (weight 1/8 per job).
-    job_ns: Arc<AtomicU64>,
+    /// The run times of the last interactive jobs (see [`JobTimes`]).
+    job_times: Arc<JobTimes>,
 }
 
 impl std::fmt::Debug for CpuPool {
@@ -95,6 +94,47 @@ impl std::fmt::Debug for CpuPool {
             .field("queued", &self.interactive.len())
             .field("queued_background", &self.background.len())
             .finish()
+    }
+}
+
+/// Interactive job times the wait estimate looks at.
+pub const JOB_TIMES_KEPT: usize = 64;
+
+/// The run times of the last [`JOB_TIMES_KEPT`] interactive jobs, for the wait estimate of
+/// admission control. Their median, not their mean: while an import batch holds the
+/// index's write lock, both workers' jobs wait for it at once, and a moving average jumped
+/// by a factor of ten from two such jobs and shed a tenth of the queries at 16 connections
+/// during an import (measured: 170–600 of 2000 refused). The median stays the time of a
+/// typical job, and still rises when every job is slow (the cores shared with a burst).
+#[derive(Default)]
+struct JobTimes {
+    ring: std::sync::Mutex<(Vec<Duration>, usize)>,
+}
+
+impl JobTimes {
+    fn record(&self, took: Duration) {
+        let mut guard = self.ring.lock().unwrap_or_else(|p| p.into_inner());
+        let (times, next) = &mut *guard;
+        if times.len() < JOB_TIMES_KEPT {
+            times.push(took);
+        } else {
+            times[*next] = took;
+        }
+        *next = (*next + 1) % JOB_TIMES_KEPT;
+    }
+
+    fn median(&self) -> Duration {
+        let mut times = self
+            .ring
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .0
+            .clone();
+        if times.is_empty() {
+            return Duration::ZERO;
+        }
+        let mid = times.len() / 2;
+        *times.select_nth_unstable(mid).1
     }
 }
 
@@ -176,21 +216,20 @@ impl CpuPool {
             background,
             workers,
             admission,
-            job_ns: Arc::new(AtomicU64::new(0)),
+            job_times: Arc::new(JobTimes::default()),
         })
     }
 
-    /// The recent run time of an interactive job.
+    /// The recent run time of an interactive job: the median of the last
+    /// [`JOB_TIMES_KEPT`].
     pub fn recent_job_time(&self) -> Duration {
-        Duration::from_nanos(self.job_ns.load(Ordering::Relaxed))
+        self.job_times.median()
     }
 
     /// How long a job queued now would wait for a worker, by the recent job time.
     pub fn estimated_wait(&self) -> Duration {
-        let queued = self.queued() as u64;
-        Duration::from_nanos(
-            (queued * self.job_ns.load(Ordering::Relaxed)) / self.workers.max(1) as u64,
-        )
+        let queued = self.queued() as u32;
+        self.recent_job_time() * queued / self.workers.max(1) as u32
     }
 
     /// Why interactive work is refused now, if it is.
@@ -262,7 +301,7 @@ impl CpuPool {
         F: FnOnce() -> T + Send + 'static,
     {
         let (done, result) = oneshot::channel();
-        let job_ns = (lane == Lane::Interactive).then(|| self.job_ns.clone());
+        let job_times = (lane == Lane::Interactive).then(|| self.job_times.clone());
         let job: Job = Box::new(move || {
             if done.is_closed() {
                 return;
@@ -270,17 +309,8 @@ impl CpuPool {
             let started = Instant::now();
             let outcome =
                 std::panic::catch_unwind(AssertUnwindSafe(f)).map_err(|p| panic_message(&*p));
-            if let Some(average) = job_ns {
-                let took = started.elapsed().as_nanos().min(u64::MAX as u128) as u64;
-                let old = average.load(Ordering::Relaxed);
-                // The first job sets the average; later ones move it by an eighth. Racing
-                // updates lose one sample, which an estimate can afford.
-                let new = if old == 0 {
-                    took
-                } else {
-                    (old - old / 8).saturating_add(took / 8)
-                };
-                average.store(new.max(1), Ordering::Relaxed);
+            if let Some(times) = job_times {
+                times.record(started.elapsed());
             }
             // The caller may be gone (request cancelled): nothing to hand the result to.
             let _ = done.send(outcome);
@@ -454,9 +484,26 @@ mod tests {
         assert_eq!(pool.run_admitted(|| 3).await.expect("admitted"), 3);
     }
 
+    /// A few jobs stalled together (an import batch holding the index lock) do not move the
+    /// recent job time; every job slow does.
+    #[test]
+    fn the_recent_job_time_is_the_median_of_the_last_jobs() {
+        let times = JobTimes::default();
+        assert_eq!(times.median(), Duration::ZERO);
+        for i in 0..200u64 {
+            let stalled = i % 32 == 0;
+            times.record(Duration::from_millis(if stalled { 400 } else { 5 }));
+        }
+        assert_eq!(times.median(), Duration::from_millis(5));
+        for _ in 0..JOB_TIMES_KEPT {
+            times.record(Duration::from_millis(40));
+        }
+        assert_eq!(times.median(), Duration::from_millis(40));
+    }
+
     /// Query work is refused when the jobs waiting would take longer than `max_wait` at the
-    /// recent job time. The jobs sleep, so the recent time is at least their sleep on any
-    /// machine, and the estimate at least the bound.
+    /// recent job time. The jobs sleep, so the recent (median) time is at least their sleep
+    /// on any machine, and the estimate at least the bound.
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_slow_queue_refuses_query_work_at_once() {
         let admission = Admission {

@@ -10,7 +10,8 @@ pub enum ServiceError {
     BadRequest(String),
     #[error("missing or invalid API key")]
     Unauthorized,
-    #[error("this API key may not {0}")]
+    /// The key presented (or the configuration) does not allow this; says why.
+    #[error("{0}")]
     Forbidden(&'static str),
     #[error("{0}")]
     NotFound(String),

@@ -387,10 +387,10 @@ pub fn top_correspondences(
 mod tests {
     use super::*;
     use crate::encode::gat::{HashedBagOfWords, PhraseFeatures};
+    use crate::graph::{Edge, SceneGraph};
     use crate::search::alpha::AlphaChoice;
     use crate::search::{PlaceMeta, ScoreBreakdown};
     use crate::service::place_graphs::MatchSeedRef;
-    use crate::graph::{Edge, SceneGraph};
 
     fn graph(nodes: &[(&str, &[&str])], edges: &[(usize, usize, &str)]) -> SceneGraph {
         SceneGraph {
