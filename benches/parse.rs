@@ -3,7 +3,6 @@
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use serde_json::Value;
-use t2g::config::Config;
 use t2g::parse::RuleParser;
 use t2g::place::{FrameInput, PlaceBuilder};
 
@@ -43,7 +42,7 @@ fn parse(c: &mut Criterion) {
 
 /// Parse + validate + normalise + merge for whole places (4 descriptions each).
 fn place(c: &mut Criterion) {
-    let builder = PlaceBuilder::from_config(&Config::default()).expect("default config");
+    let builder = PlaceBuilder::from_config(&Default::default()).expect("default config");
     let places: Vec<Vec<FrameInput>> = descriptions()
         .chunks(4)
         .map(|chunk| {

@@ -18,10 +18,10 @@ use t2g::config::Config;
 use t2g::encode::gat::{EncoderFeatures, GatEncoder};
 use t2g::encode::{CachedEncoder, OnnxPhraseEncoder};
 use t2g::eval::dataset::Side;
+use t2g::geo::Location;
 use t2g::graph::SceneGraph;
 use t2g::place::PlaceBuilder;
 use t2g::search::{Engine, EngineQuery, IndexedPlace, PlaceMeta, SearchFilter, SearchMode};
-use t2g::traversal::Location;
 
 const DATA: &str = "../shared/data/street360loc";
 
@@ -42,7 +42,7 @@ fn load(with_train: bool) -> Option<Data> {
         return None;
     }
     let config = Config::default();
-    let builder = PlaceBuilder::from_config(&config).ok()?;
+    let builder = PlaceBuilder::from_config(&config.graph).ok()?;
     let database = Side::load(&dir.join("val-database.jsonl"), &builder).ok()?;
     let queries = Side::load(&dir.join("val-queries.jsonl"), &builder).ok()?;
     let encoder = OnnxPhraseEncoder::load(Path::new("models/encoder"), None, 2).ok()?;

@@ -10,8 +10,8 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 pub use crate::caption::ChatConfig;
-use crate::graph::merge::MergeOptions;
-use crate::graph::{GraphError, GraphLimits, NormalizeOptions, Vocabulary};
+use crate::graph::GraphError;
+pub use crate::place::GraphConfig;
 use crate::search::alpha::AlphaStrategy;
 pub use crate::search::config::SearchConfig;
 pub use crate::service::config::{
@@ -49,35 +49,6 @@ pub struct Config {
     pub vlm: ChatConfig,
     /// The LLM scene-graph parser (used when parse.backend = "llm").
     pub llm: ChatConfig,
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct GraphConfig {
-    /// A vocabulary file replacing the built-in `config/vocabulary.toml`; unset = built-in.
-    pub vocabulary: Option<PathBuf>,
-    /// Drop vehicles, people, animals, weather and light from every graph.
-    pub drop_transient: bool,
-    /// TF-IDF cosine of attribute texts at or above which same-label nodes merge.
-    pub merge_threshold: f64,
-    /// Longest description accepted, in bytes.
-    pub max_text_bytes: usize,
-    pub limits: GraphLimits,
-    /// Word lists of `t2g graph coverage` (what counts as a static content word).
-    pub coverage: crate::parse::coverage::CoverageConfig,
-}
-
-impl Default for GraphConfig {
-    fn default() -> Self {
-        Self {
-            vocabulary: None,
-            drop_transient: true,
-            merge_threshold: 0.7,
-            max_text_bytes: 8 * 1024,
-            limits: GraphLimits::default(),
-            coverage: Default::default(),
-        }
-    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -149,26 +120,6 @@ impl Config {
             .map_err(|e| ConfigError::Invalid(format!("search.alpha: {e}")))?;
         self.search.validate().map_err(ConfigError::Invalid)?;
         Ok(())
-    }
-
-    /// The vocabulary this configuration names (the built-in one unless overridden).
-    pub fn vocabulary(&self) -> Result<Vocabulary, ConfigError> {
-        match &self.graph.vocabulary {
-            Some(path) => Ok(Vocabulary::from_path(path)?),
-            None => Ok(Vocabulary::builtin().clone()),
-        }
-    }
-
-    pub fn normalize_options(&self) -> NormalizeOptions {
-        NormalizeOptions {
-            drop_transient: self.graph.drop_transient,
-        }
-    }
-
-    pub fn merge_options(&self) -> MergeOptions {
-        MergeOptions {
-            threshold: self.graph.merge_threshold,
-        }
     }
 }
 

@@ -5,12 +5,64 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use thiserror::Error;
 
-use crate::config::Config;
+use std::path::PathBuf;
+
 use crate::graph::merge::{Frame, MergeOptions, merge_frames};
 use crate::graph::{
     GraphError, GraphLimits, NormalizeOptions, SceneGraph, Vocabulary, normalize, validate,
 };
 use crate::parse::RuleParser;
+
+/// `[graph]`: how descriptions become graphs and frames merge into places.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GraphConfig {
+    /// A vocabulary file replacing the built-in `config/vocabulary.toml`; unset = built-in.
+    pub vocabulary: Option<PathBuf>,
+    /// Drop vehicles, people, animals, weather and light from every graph.
+    pub drop_transient: bool,
+    /// TF-IDF cosine of attribute texts at or above which same-label nodes merge.
+    pub merge_threshold: f64,
+    /// Longest description accepted, in bytes.
+    pub max_text_bytes: usize,
+    pub limits: GraphLimits,
+    /// Word lists of `t2g graph coverage` (what counts as a static content word).
+    pub coverage: crate::parse::coverage::CoverageConfig,
+}
+
+impl Default for GraphConfig {
+    fn default() -> Self {
+        Self {
+            vocabulary: None,
+            drop_transient: true,
+            merge_threshold: 0.7,
+            max_text_bytes: 8 * 1024,
+            limits: GraphLimits::default(),
+            coverage: Default::default(),
+        }
+    }
+}
+
+impl GraphConfig {
+    pub fn vocabulary(&self) -> Result<Vocabulary, GraphError> {
+        match &self.vocabulary {
+            Some(path) => Vocabulary::from_path(path),
+            None => Ok(Vocabulary::builtin().clone()),
+        }
+    }
+
+    pub fn normalize_options(&self) -> NormalizeOptions {
+        NormalizeOptions {
+            drop_transient: self.drop_transient,
+        }
+    }
+
+    pub fn merge_options(&self) -> MergeOptions {
+        MergeOptions {
+            threshold: self.merge_threshold,
+        }
+    }
+}
 
 /// One frame as a client sends it: a description to parse, or a graph already built.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -58,15 +110,16 @@ pub struct PlaceBuilder {
 }
 
 impl PlaceBuilder {
-    pub fn from_config(config: &Config) -> Result<Self, crate::config::ConfigError> {
+    /// The builder of `[graph]` (all it needs of the configuration).
+    pub fn from_config(config: &GraphConfig) -> Result<Self, GraphError> {
         let vocabulary = config.vocabulary()?;
         Ok(Self {
             parser: RuleParser::new(vocabulary.clone()),
             vocabulary,
             normalize: config.normalize_options(),
             merge: config.merge_options(),
-            limits: config.graph.limits,
-            max_text_bytes: config.graph.max_text_bytes,
+            limits: config.limits,
+            max_text_bytes: config.max_text_bytes,
         })
     }
 
@@ -264,7 +317,7 @@ mod tests {
 
     #[test]
     fn refuses_invalid_graphs_and_long_text() {
-        let builder = PlaceBuilder::from_config(&Config::default()).expect("builder");
+        let builder = PlaceBuilder::from_config(&GraphConfig::default()).expect("builder");
         let bad = frames_from_json(json!([
             {"graph": {"nodes": [{"id": "1", "label": "tree"}], "edges": [{"source": "1", "target": "2", "relation": "near"}]}}
         ]))
@@ -287,7 +340,7 @@ mod tests {
     /// `InvalidPlace`. The frame is now refused, naming it.
     #[test]
     fn refuses_a_graph_whose_normalised_form_is_over_the_limits() {
-        let builder = PlaceBuilder::from_config(&Config::default()).expect("builder");
+        let builder = PlaceBuilder::from_config(&GraphConfig::default()).expect("builder");
         let label = "İ".repeat(64);
         let graph = SceneGraph::from_parts(&[("1", &label, &[])], &[]);
         assert_eq!(validate(&graph, &GraphLimits::default()), Ok(()));

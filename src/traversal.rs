@@ -1,27 +1,10 @@
 //! The traversal JSONL format: one place per line, as in Street360Loc and the service's
 //! imports: `{"place", "traversal", "location": {"lat", "lon"}, "frames": [...]}`.
 
-use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::geo::Location;
 use crate::place::{FrameInput, PlaceError, frames_from_json};
-
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Location {
-    pub lat: f64,
-    pub lon: f64,
-}
-
-impl Location {
-    /// Is this a valid WGS84 coordinate?
-    pub fn is_valid(&self) -> bool {
-        self.lat.is_finite()
-            && self.lon.is_finite()
-            && (-90.0..=90.0).contains(&self.lat)
-            && (-180.0..=180.0).contains(&self.lon)
-    }
-}
 
 /// One place of a traversal, frames not yet parsed.
 #[derive(Debug, Clone, PartialEq)]

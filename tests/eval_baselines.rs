@@ -3,7 +3,6 @@
 
 use std::path::Path;
 
-use t2g::config::Config;
 use t2g::eval::dataset::Side;
 use t2g::eval::methods::raw_tfidf;
 use t2g::eval::recall::{GroundTruth, recall_at_k, top_k};
@@ -18,7 +17,7 @@ fn recall_row(queries_file: &str, options: TfidfOptions) -> Option<Vec<f64>> {
         eprintln!("note: {DATA} is absent; skipping the baseline parity check");
         return None;
     }
-    let builder = PlaceBuilder::from_config(&Config::default()).expect("builder");
+    let builder = PlaceBuilder::from_config(&Default::default()).expect("builder");
     let db = Side::load(&dir.join("val-database.jsonl"), &builder).expect("database");
     let q = Side::load(&dir.join(queries_file), &builder).expect("queries");
     let truth = GroundTruth::new(&db.locations(), &q.locations(), 25.0);

@@ -17,7 +17,6 @@ use proptest::test_runner::TestCaseError;
 use serde_json::{Map, Value, json};
 
 use fuzz_common::{ODD, STRUCTURE_ONLY, WORDS, check_normalised, config, description, quoted};
-use t2g::config::Config;
 use t2g::graph::merge::{Frame, MergeOptions, merge_frames};
 use t2g::graph::{GraphLimits, NormalizeOptions, SceneGraph, Vocabulary, normalize, validate};
 use t2g::kernel::{SpFeatureMap, shared_features, sp_kernel, sp_kernel_batch, sp_kernel_raw};
@@ -27,7 +26,7 @@ use t2g::search::{ExplainOptions, ScoreBreakdown, explain, lexical_similarity};
 use t2g::traversal::parse_line;
 
 static BUILDER: LazyLock<PlaceBuilder> =
-    LazyLock::new(|| PlaceBuilder::from_config(&Config::default()).expect("default builder"));
+    LazyLock::new(|| PlaceBuilder::from_config(&Default::default()).expect("default builder"));
 
 fn vocab() -> &'static Vocabulary {
     Vocabulary::builtin()

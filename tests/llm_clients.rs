@@ -14,7 +14,6 @@ use t2g::caption::{
     CAPTION_PROMPT, CaptionCache, CaptionError, ChatClient, ChatConfig, ChatError, ErrorClass,
     ImageInput, MemoryCaptionCache, ModelRole, VlmCaptioner,
 };
-use t2g::config::Config;
 use t2g::graph::{GraphError, SceneGraph};
 use t2g::parse::llm::{LlmParseError, LlmParser, scene_graph_schema};
 use t2g::place::{PlaceBuilder, PlaceError};
@@ -51,7 +50,7 @@ fn parser(config: ChatConfig) -> LlmParser {
 }
 
 fn builder() -> PlaceBuilder {
-    PlaceBuilder::from_config(&Config::default()).expect("builder")
+    PlaceBuilder::from_config(&Default::default()).expect("builder")
 }
 
 fn chat_error(err: CaptionError) -> ChatError {

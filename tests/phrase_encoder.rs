@@ -121,7 +121,7 @@ fn mean_phrase_recall(encoder: &OnnxPhraseEncoder) -> (f64, f64) {
     use t2g::eval::methods::{embedding_scores, mean_phrase_embeddings};
     use t2g::eval::recall::{GroundTruth, recall_at_k, top_k};
     let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/street360loc");
-    let builder = t2g::place::PlaceBuilder::from_config(&t2g::config::Config::default()).unwrap();
+    let builder = t2g::place::PlaceBuilder::from_config(&Default::default()).unwrap();
     let side = |name: &str| {
         let path = data.join(name);
         assert!(path.is_file(), "this test needs {}", path.display());

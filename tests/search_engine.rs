@@ -3,6 +3,7 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use t2g::geo::Location;
 use t2g::graph::tfidf::{TfidfModel, TfidfOptions, cosine};
 use t2g::graph::{Edge, Node, SceneGraph};
 use t2g::kernel::sp_kernel;
@@ -12,7 +13,6 @@ use t2g::search::{
     Engine, EngineError, EngineQuery, GeoMode, GeoPrior, IndexedPlace, PlaceMeta, SearchConfig,
     SearchFilter, SearchMode,
 };
-use t2g::traversal::Location;
 
 const DIM: usize = 16;
 const LABELS: [&str; 8] = [

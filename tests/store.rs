@@ -7,13 +7,13 @@ use std::time::Instant;
 use serde_json::{Value, json};
 use sqlx::Connection as _;
 use sqlx::sqlite::SqliteConnection;
+use t2g::geo::Location;
 use t2g::geo::haversine_m;
 use t2g::graph::SceneGraph;
 use t2g::store::{
     CaptionKey, FrameKind, JobStatus, MATCH_GRAPH_SLACK_MS, MatchGraph, NewFrame, NewJob, NewMatch,
     NewPlace, NewQuery, PlaceFilter, Store, StoreConfig, StoreError, UpsertOutcome, now_ms,
 };
-use t2g::traversal::Location;
 use tempfile::TempDir;
 
 async fn open(dir: &Path) -> Store {

@@ -5,7 +5,6 @@
 use std::path::Path;
 
 use serde_json::Value;
-use t2g::config::Config;
 use t2g::graph::Vocabulary;
 use t2g::place::{FrameInput, PlaceBuilder, frames_from_json};
 
@@ -49,7 +48,7 @@ fn permutations(n: usize) -> Vec<Vec<usize>> {
 #[test]
 fn merged_place_graphs_are_identical_under_every_frame_permutation() {
     let Some(places) = places() else { return };
-    let builder = PlaceBuilder::from_config(&Config::default()).expect("builder");
+    let builder = PlaceBuilder::from_config(&Default::default()).expect("builder");
     for (name, descriptions) in &places {
         let reference = serde_json::to_string(&builder.build(descriptions).expect("place builds"))
             .expect("serialises");
@@ -76,7 +75,7 @@ fn merged_place_graphs_are_identical_under_every_frame_permutation() {
 #[test]
 fn place_graphs_have_no_transient_objects_and_a_useful_size() {
     let Some(places) = places() else { return };
-    let builder = PlaceBuilder::from_config(&Config::default()).expect("builder");
+    let builder = PlaceBuilder::from_config(&Default::default()).expect("builder");
     let vocab = Vocabulary::builtin();
     let mut sizes = Vec::with_capacity(places.len());
     let mut with_transient = 0usize;

@@ -123,7 +123,7 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
         .iter()
         .map(|s| AlphaStrategy::from_config(s.as_str(), &config.search.alpha))
         .collect::<Result<_, _>>()?;
-    let builder = PlaceBuilder::from_config(config)?;
+    let builder = PlaceBuilder::from_config(&config.graph)?;
     let database = Side::load(&args.database, &builder)
         .with_context(|| format!("database {}", args.database.display()))?;
     let queries = Side::load(&args.queries, &builder)

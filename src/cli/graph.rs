@@ -47,13 +47,13 @@ pub fn run(command: GraphCommand, config: &Config) -> anyhow::Result<()> {
     let mut out = stdout.lock();
     match command {
         GraphCommand::Parse => {
-            let builder = PlaceBuilder::from_config(config)?;
+            let builder = PlaceBuilder::from_config(&config.graph)?;
             let text = read_stdin()?;
             let graph = builder.parse_description(0, &text).map_err(strip_frame)?;
             write_json(&mut out, &graph)?;
         }
         GraphCommand::Merge => {
-            let builder = PlaceBuilder::from_config(config)?;
+            let builder = PlaceBuilder::from_config(&config.graph)?;
             let value: serde_json::Value =
                 serde_json::from_str(&read_stdin()?).context("stdin is not valid JSON")?;
             let frames = frames_from_json(value)?;
@@ -66,7 +66,7 @@ pub fn run(command: GraphCommand, config: &Config) -> anyhow::Result<()> {
             write_json(&mut out, &stats(&graph))?;
         }
         GraphCommand::Coverage { file, examples } => {
-            let builder = PlaceBuilder::from_config(config)?;
+            let builder = PlaceBuilder::from_config(&config.graph)?;
             let records = crate::traversal::read_file(&file)
                 .with_context(|| format!("cannot read {}", file.display()))?;
             let report = crate::eval::coverage::measure(

@@ -80,7 +80,7 @@ pub struct TrainArgs {
 }
 
 pub fn run_train(args: TrainArgs, config: &Config) -> anyhow::Result<()> {
-    let builder = PlaceBuilder::from_config(config)?;
+    let builder = PlaceBuilder::from_config(&config.graph)?;
     let encoder = OnnxPhraseEncoder::load(&args.encoder_dir, None, args.threads)?;
     let features = EncoderFeatures(CachedEncoder::new(encoder, 1_000_000));
     let model = GatConfig {

@@ -171,7 +171,7 @@ pub fn run_train_ranker(args: TrainRankerArgs, config: &Config) -> anyhow::Resul
         !args.l2.is_empty() && args.l2.iter().all(|l| l.is_finite() && *l >= 0.0),
         "--l2 needs non-negative strengths"
     );
-    let builder = PlaceBuilder::from_config(config)?;
+    let builder = PlaceBuilder::from_config(&config.graph)?;
     let encoder = OnnxPhraseEncoder::load(&args.encoder_dir, None, 2)?;
     let features = EncoderFeatures(CachedEncoder::new(encoder, 1_000_000));
     let model = GatEncoder::load_for(&args.model, &features)

@@ -2,9 +2,10 @@
 
 use std::path::Path;
 
+use crate::geo::Location;
 use crate::graph::SceneGraph;
 use crate::place::{FrameInput, PlaceBuilder};
-use crate::traversal::{Location, PlaceRecord, read_file};
+use crate::traversal::{PlaceRecord, read_file};
 
 /// One side of a split (database or queries), with its place graphs.
 #[derive(Debug, Clone)]

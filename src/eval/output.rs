@@ -7,7 +7,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::eval::timing::Timings;
+use crate::eval::timing::{Timings, median_sorted};
 use crate::graph::stats::GraphStats;
 
 /// Which table a row belongs to; the report groups rows by it instead of parsing names.
@@ -96,16 +96,6 @@ impl Summary {
             min: sorted[0],
             max: sorted[sorted.len() - 1],
         })
-    }
-}
-
-/// The median of an ascending, non-empty slice (mean of the middle two for even lengths).
-pub(crate) fn median_sorted(sorted: &[f64]) -> f64 {
-    let n = sorted.len();
-    if n % 2 == 1 {
-        sorted[n / 2]
-    } else {
-        (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0
     }
 }
 

@@ -6,8 +6,8 @@ use std::collections::BTreeMap;
 
 use serde::Serialize;
 
+use crate::geo::Location;
 use crate::geo::haversine_m;
-use crate::traversal::Location;
 
 /// The database places within the radius of each query.
 #[derive(Debug, Clone)]

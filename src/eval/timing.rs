@@ -16,7 +16,6 @@ use serde::{Deserialize, Serialize};
 use crate::encode::gat::{GatEncoder, PhraseFeatures};
 use crate::eval::dataset::{Side, raw_text};
 use crate::eval::methods::{SpIndex, TfidfIndex, blend_row, embedding_row, graph_text};
-use crate::eval::output::median_sorted;
 use crate::eval::recall::top_k;
 use crate::graph::stats::stats;
 use crate::graph::tfidf::TfidfOptions;
@@ -245,6 +244,16 @@ pub fn time_queries(ctx: &TimingContext<'_>, queries: &[PlaceRecord]) -> anyhow:
             ctx.database.graphs.len()
         ),
     })
+}
+
+/// The median of an ascending, non-empty slice (mean of the middle two for even lengths).
+pub(crate) fn median_sorted(sorted: &[f64]) -> f64 {
+    let n = sorted.len();
+    if n % 2 == 1 {
+        sorted[n / 2]
+    } else {
+        (sorted[n / 2 - 1] + sorted[n / 2]) / 2.0
+    }
 }
 
 #[cfg(test)]

@@ -31,10 +31,10 @@ use super::rerank::{RankBreakdown, RerankIndex, RerankTerms};
 use super::sketch::{self, Sketch};
 use super::structural::{self, StructuralIndex};
 use super::views::{ViewEvidence, ViewIndex, ViewQuery, ViewTerms};
+use crate::geo::Location;
 use crate::graph::SceneGraph;
 use crate::graph::tfidf::TfidfOptions;
 use crate::kernel::{SpFeatureMap, SpQuery};
-use crate::traversal::Location;
 
 #[derive(Debug, Error, PartialEq)]
 pub enum EngineError {

@@ -3,8 +3,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::geo::Location;
 use crate::geo::haversine_m;
-use crate::traversal::Location;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default, utoipa::ToSchema)]
 #[serde(rename_all = "lowercase")]

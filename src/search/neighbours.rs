@@ -9,8 +9,8 @@
 
 use std::collections::HashMap;
 
+use crate::geo::Location;
 use crate::geo::haversine_m;
-use crate::traversal::Location;
 
 /// Metres per degree of latitude (mean Earth radius).
 const M_PER_DEG: f64 = crate::geo::EARTH_RADIUS_M * std::f64::consts::PI / 180.0;

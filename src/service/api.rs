@@ -4,6 +4,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use utoipa::{IntoParams, ToSchema};
 
+use crate::geo::Location;
 use crate::graph::SceneGraph;
 use crate::graph::stats::GraphStats;
 use crate::search::alpha::AlphaChoice;
@@ -11,7 +12,6 @@ use crate::search::rerank::RankBreakdown;
 use crate::search::{
     Explanation, GeoEvidence, GeoPrior, PlaceMeta, Ranking, ScoreBreakdown, SearchMode,
 };
-use crate::traversal::Location;
 
 /// One frame: exactly one of `image` (base64 or a `data:` URI), `image_url`, `description`
 /// or `graph`.

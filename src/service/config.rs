@@ -25,8 +25,8 @@ pub struct ServerConfig {
     /// `/problems/overloaded` with `Retry-After` at once. Writes and imports are never
     /// refused: they wait.
     pub max_queued: usize,
-    /// A query is also refused at once when those waiting would take longer than this to
-    /// clear at the recent per-query CPU time; 0 = no such bound.
+    /// A query that waited longer than this for a CPU worker is answered 503
+    /// `/problems/overloaded` when its turn comes, instead of being run late; 0 = no bound.
     pub max_queue_wait_ms: u64,
 }
 

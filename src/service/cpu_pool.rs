@@ -15,12 +15,15 @@
 //! requests leave, and under saturation one job in [`BACKGROUND_SHARE`] per worker, so that
 //! an import still moves while queries never stop.
 //!
-//! **Admission.** Query work can be refused at once instead of queued
-//! ([`CpuPool::run_admitted`]): when [`Admission::max_queued`] interactive jobs already wait,
-//! or when those waiting would take longer than [`Admission::max_wait`] to clear at the
-//! recent job time. An answer that comes too late is as useless as none, and a queue without
-//! bound turns a burst into seconds of latency for everyone; a refused client can retry or go
-//! to another replica. Writes and imports are never refused here: they wait.
+//! **Admission.** Query work ([`CpuPool::run_admitted`]) is refused at once when
+//! [`Admission::max_queued`] interactive jobs already wait, and refused when its turn comes
+//! if it waited longer than [`Admission::max_wait`] for it. An answer that comes too late is
+//! as useless as none, and a queue without bound turns a burst into seconds of latency for
+//! everyone; a refused client can retry or go to another replica. The wait is measured, not
+//! estimated: estimates from recent job times misjudged both an import's lock stalls (every
+//! job slow at once, for a moment) and a burst (every job slow, for a while), shedding
+//! queries at 16 connections during an import and admitting too many at the start of a
+//! burst. Writes and imports are never refused: they wait.
 //!
 //! A job whose caller has gone while it waited (client disconnected, request timed out) is
 //! skipped: under overload, work nobody waits for would only delay the requests behind it.
@@ -31,7 +34,6 @@
 //! workers spin before they sleep, on cores the HTTP workers need.
 
 use std::panic::AssertUnwindSafe;
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use tokio::runtime::Handle;
@@ -56,7 +58,8 @@ pub enum PoolError {
 pub struct Admission {
     /// Interactive jobs waiting at most (`server.max_queued`).
     pub max_queued: usize,
-    /// Longest estimated wait for a worker (`server.max_queue_wait_ms`); zero = no bound.
+    /// Longest wait for a worker (`server.max_queue_wait_ms`): a job whose turn comes later
+    /// is refused then; zero = no bound.
     pub max_wait: Duration,
 }
 
@@ -83,8 +86,6 @@ pub struct CpuPool {
     background: flume::Sender<Job>,
     workers: usize,
     admission: Admission,
-    /// The run times of the last interactive jobs (see [`JobTimes`]).
-    job_times: Arc<JobTimes>,
 }
 
 impl std::fmt::Debug for CpuPool {
@@ -94,47 +95,6 @@ impl std::fmt::Debug for CpuPool {
             .field("queued", &self.interactive.len())
             .field("queued_background", &self.background.len())
             .finish()
-    }
-}
-
-/// Interactive job times the wait estimate looks at.
-pub const JOB_TIMES_KEPT: usize = 64;
-
-/// The run times of the last [`JOB_TIMES_KEPT`] interactive jobs, for the wait estimate of
-/// admission control. Their median, not their mean: while an import batch holds the
-/// index's write lock, both workers' jobs wait for it at once, and a moving average jumped
-/// by a factor of ten from two such jobs and shed a tenth of the queries at 16 connections
-/// during an import (measured: 170–600 of 2000 refused). The median stays the time of a
-/// typical job, and still rises when every job is slow (the cores shared with a burst).
-#[derive(Default)]
-struct JobTimes {
-    ring: std::sync::Mutex<(Vec<Duration>, usize)>,
-}
-
-impl JobTimes {
-    fn record(&self, took: Duration) {
-        let mut guard = self.ring.lock().unwrap_or_else(|p| p.into_inner());
-        let (times, next) = &mut *guard;
-        if times.len() < JOB_TIMES_KEPT {
-            times.push(took);
-        } else {
-            times[*next] = took;
-        }
-        *next = (*next + 1) % JOB_TIMES_KEPT;
-    }
-
-    fn median(&self) -> Duration {
-        let mut times = self
-            .ring
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .0
-            .clone();
-        if times.is_empty() {
-            return Duration::ZERO;
-        }
-        let mid = times.len() / 2;
-        *times.select_nth_unstable(mid).1
     }
 }
 
@@ -216,28 +176,12 @@ impl CpuPool {
             background,
             workers,
             admission,
-            job_times: Arc::new(JobTimes::default()),
         })
-    }
-
-    /// The recent run time of an interactive job: the median of the last
-    /// [`JOB_TIMES_KEPT`].
-    pub fn recent_job_time(&self) -> Duration {
-        self.job_times.median()
-    }
-
-    /// How long a job queued now would wait for a worker, by the recent job time.
-    pub fn estimated_wait(&self) -> Duration {
-        let queued = self.queued() as u32;
-        self.recent_job_time() * queued / self.workers.max(1) as u32
     }
 
     /// Why interactive work is refused now, if it is.
     fn refusal(&self) -> Option<String> {
-        let Admission {
-            max_queued,
-            max_wait,
-        } = self.admission;
+        let max_queued = self.admission.max_queued;
         let queued = self.queued();
         if queued >= max_queued {
             return Some(format!(
@@ -245,20 +189,12 @@ impl CpuPool {
                  (server.max_queued = {max_queued}); retry later"
             ));
         }
-        let wait = self.estimated_wait();
-        if !max_wait.is_zero() && wait > max_wait {
-            return Some(format!(
-                "overloaded: the {queued} requests waiting for a CPU worker need about {} ms to \
-                 clear, more than server.max_queue_wait_ms = {}; retry later",
-                wait.as_millis(),
-                max_wait.as_millis()
-            ));
-        }
         None
     }
 
-    /// [`run`](Self::run), unless admission control refuses the job at once
-    /// ([`PoolError::Overloaded`]). For query work, which is worth nothing late.
+    /// [`run`](Self::run), unless admission control refuses the job
+    /// ([`PoolError::Overloaded`]): at once when the queue is full, or when its turn comes
+    /// after more than [`Admission::max_wait`]. For query work, which is worth nothing late.
     pub async fn run_admitted<T, F>(&self, f: F) -> Result<T, PoolError>
     where
         T: Send + 'static,
@@ -267,7 +203,13 @@ impl CpuPool {
         if let Some(why) = self.refusal() {
             return Err(PoolError::Overloaded(why));
         }
-        self.run_in(Lane::Interactive, f).await
+        let max_wait = self.admission.max_wait;
+        self.submit(
+            Lane::Interactive,
+            (!max_wait.is_zero()).then_some(max_wait),
+            f,
+        )
+        .await
     }
 
     pub fn workers(&self) -> usize {
@@ -300,18 +242,41 @@ impl CpuPool {
         T: Send + 'static,
         F: FnOnce() -> T + Send + 'static,
     {
-        let (done, result) = oneshot::channel();
-        let job_times = (lane == Lane::Interactive).then(|| self.job_times.clone());
+        self.submit(lane, None, f).await
+    }
+
+    /// Queues `f` in `lane`; with a `deadline`, a job that waited longer than that for its
+    /// turn is not run, and its caller gets [`PoolError::Overloaded`].
+    async fn submit<T, F>(
+        &self,
+        lane: Lane,
+        deadline: Option<Duration>,
+        f: F,
+    ) -> Result<T, PoolError>
+    where
+        T: Send + 'static,
+        F: FnOnce() -> T + Send + 'static,
+    {
+        let (done, result) = oneshot::channel::<Result<T, PoolError>>();
+        let queued = Instant::now();
         let job: Job = Box::new(move || {
             if done.is_closed() {
                 return;
             }
-            let started = Instant::now();
-            let outcome =
-                std::panic::catch_unwind(AssertUnwindSafe(f)).map_err(|p| panic_message(&*p));
-            if let Some(times) = job_times {
-                times.record(started.elapsed());
+            let waited = queued.elapsed();
+            if let Some(limit) = deadline
+                && waited > limit
+            {
+                let _ = done.send(Err(PoolError::Overloaded(format!(
+                    "overloaded: the request waited {} ms for a CPU worker, more than \
+                     server.max_queue_wait_ms = {}; retry later",
+                    waited.as_millis(),
+                    limit.as_millis()
+                ))));
+                return;
             }
+            let outcome = std::panic::catch_unwind(AssertUnwindSafe(f))
+                .map_err(|p| PoolError::Panicked(panic_message(&*p)));
             // The caller may be gone (request cancelled): nothing to hand the result to.
             let _ = done.send(outcome);
         });
@@ -320,10 +285,7 @@ impl CpuPool {
             Lane::Background => &self.background,
         };
         queue.send(job).map_err(|_| PoolError::Stopped)?;
-        result
-            .await
-            .map_err(|_| PoolError::Stopped)?
-            .map_err(PoolError::Panicked)
+        result.await.map_err(|_| PoolError::Stopped)?
     }
 }
 
@@ -484,56 +446,48 @@ mod tests {
         assert_eq!(pool.run_admitted(|| 3).await.expect("admitted"), 3);
     }
 
-    /// A few jobs stalled together (an import batch holding the index lock) do not move the
-    /// recent job time; every job slow does.
-    #[test]
-    fn the_recent_job_time_is_the_median_of_the_last_jobs() {
-        let times = JobTimes::default();
-        assert_eq!(times.median(), Duration::ZERO);
-        for i in 0..200u64 {
-            let stalled = i % 32 == 0;
-            times.record(Duration::from_millis(if stalled { 400 } else { 5 }));
-        }
-        assert_eq!(times.median(), Duration::from_millis(5));
-        for _ in 0..JOB_TIMES_KEPT {
-            times.record(Duration::from_millis(40));
-        }
-        assert_eq!(times.median(), Duration::from_millis(40));
-    }
-
-    /// Query work is refused when the jobs waiting would take longer than `max_wait` at the
-    /// recent job time. The jobs sleep, so the recent (median) time is at least their sleep
-    /// on any machine, and the estimate at least the bound.
+    /// Query work that waited longer than `max_wait` for its turn is refused when the turn
+    /// comes; what waited less runs. The test holds the worker for at least twice the bound
+    /// (a sleep is a lower bound on any machine).
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-    async fn a_slow_queue_refuses_query_work_at_once() {
+    async fn query_work_that_waited_too_long_is_refused_at_its_turn() {
         let admission = Admission {
             max_queued: usize::MAX,
             max_wait: Duration::from_millis(100),
         };
         let pool = Arc::new(CpuPool::start_with(1, &Handle::current(), admission).expect("pool"));
-        let sleep = Duration::from_millis(60);
-        for _ in 0..3 {
-            pool.run_admitted(move || std::thread::sleep(sleep))
-                .await
-                .expect("an empty queue admits");
-        }
-        assert!(pool.recent_job_time() >= sleep);
+        assert_eq!(
+            pool.run_admitted(|| 1).await.expect("no wait, no refusal"),
+            1
+        );
         let release = occupy(&pool).await;
-        let mut waiting = queue(&pool, 2).await;
-        assert!(pool.estimated_wait() >= 2 * sleep);
-        match pool.run_admitted(|| ()).await {
+        let late = {
+            let p = pool.clone();
+            tokio::spawn(async move { p.run_admitted(|| 2).await })
+        };
+        while pool.queued() < 1 {
+            tokio::task::yield_now().await;
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        release.send(()).expect("release");
+        match late.await.expect("task") {
             Err(PoolError::Overloaded(why)) => {
                 assert!(why.contains("server.max_queue_wait_ms = 100"), "{why}")
             }
             other => panic!("expected a refusal, got {other:?}"),
         }
-        release.send(()).expect("release");
-        while let Some(done) = waiting.join_next().await {
-            done.expect("task").expect("job");
+        // Plain interactive work has no deadline.
+        let release = occupy(&pool).await;
+        let patient = {
+            let p = pool.clone();
+            tokio::spawn(async move { p.run(|| 3).await })
+        };
+        while pool.queued() < 1 {
+            tokio::task::yield_now().await;
         }
-        pool.run_admitted(|| ())
-            .await
-            .expect("a drained queue admits");
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        release.send(()).expect("release");
+        assert_eq!(patient.await.expect("task").expect("ran"), 3);
     }
 
     /// With the worker busy, a queued interactive job runs before background jobs queued

@@ -480,7 +480,7 @@ mod tests {
             id: 7,
             key: "k".into(),
             traversal: "t".into(),
-            location: crate::traversal::Location {
+            location: crate::geo::Location {
                 lat: 1.5,
                 lon: -2.0,
             },

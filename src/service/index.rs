@@ -4,10 +4,10 @@ use std::sync::Arc;
 
 use super::Service;
 use super::models::Models;
+use crate::geo::Location;
 use crate::graph::SceneGraph;
 use crate::search::{Engine, IndexedPlace, PlaceMeta};
 use crate::store::IndexRow;
-use crate::traversal::Location;
 
 /// Every stored place into a new engine. Places without an embedding for the current model
 /// (a new model was deployed) are embedded now and their embedding stored.

@@ -94,7 +94,7 @@ impl Service {
     /// Opens the database and sets up the clients; models and index come with [`Self::load`].
     pub async fn open(config: Config) -> anyhow::Result<Arc<Self>> {
         let store = Store::open(&config.server.data_dir, &config.store).await?;
-        let builder = PlaceBuilder::from_config(&config)?;
+        let builder = PlaceBuilder::from_config(&config.graph)?;
         let captioner = if config.vlm.base_url.trim().is_empty() {
             None
         } else {

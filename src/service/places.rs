@@ -8,11 +8,11 @@ use super::api::{FrameOut, PlaceIn, PlaceOut, PlacePageOut, PlaceSummaryOut};
 use super::cpu_pool::Lane;
 use super::error::ServiceError;
 use super::frames::FrameTimings;
+use crate::geo::Location;
 use crate::graph::SceneGraph;
 use crate::graph::stats::stats;
 use crate::search::{IndexedPlace, PlaceMeta};
 use crate::store::{NewFrame, NewPlace, PlaceFilter, StoredPlace, UpsertOutcome};
-use crate::traversal::Location;
 
 pub const DEFAULT_TRAVERSAL: &str = "default";
 

@@ -11,8 +11,8 @@ use std::f64::consts::PI;
 use serde::{Deserialize, Serialize};
 
 use super::{Store, StoreError};
+use crate::geo::Location;
 use crate::geo::{EARTH_RADIUS_M, haversine_m};
-use crate::traversal::Location;
 
 /// Which places to list.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

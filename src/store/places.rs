@@ -10,7 +10,7 @@ use sqlx::SqliteConnection;
 
 use super::hash::content_hash;
 use super::{Store, StoreError, json_text, now_ms, parse_json, to_i64, vector};
-use crate::traversal::Location;
+use crate::geo::Location;
 
 /// What a frame was given as; the graph is always stored, the rest is provenance.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

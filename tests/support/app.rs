@@ -34,8 +34,9 @@ pub fn test_config(data_dir: &Path) -> Config {
     config.models.ranker_dir = project_path("models/ranker");
     config.models.encoder_threads = 1;
     config.retention.prune_interval_s = 3600;
-    // Shedding by estimated wait depends on the machine's speed, which no test may: tests
-    // that need it set it (the count bound, `server.max_queued`, stays as shipped).
+    // Shedding queries that waited past `server.max_queue_wait_ms` depends on the machine's
+    // speed, which no test may: a slow machine under a parallel test run waits longer. Tests
+    // of it set it (the count bound, `server.max_queued`, stays as shipped).
     config.server.max_queue_wait_ms = 0;
     config
 }

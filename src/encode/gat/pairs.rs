@@ -12,8 +12,9 @@
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
+use crate::geo::Location;
 use crate::geo::{EARTH_RADIUS_M, haversine_m};
-use crate::traversal::{Location, PlaceRecord};
+use crate::traversal::PlaceRecord;
 
 /// SHA-256 (hex) of training data, for [`super::TrainingMeta::data_hash`].
 pub fn data_hash(bytes: &[u8]) -> String {
