@@ -48,6 +48,15 @@ async fn send_chunk(socket: &mut tokio::net::TcpStream, data: &str) {
     socket.write_all(chunk.as_bytes()).await.expect("chunk");
 }
 
+/// The first place of the small fixture traversal.
+fn first_line() -> String {
+    fixture("traversal-small.jsonl")
+        .lines()
+        .next()
+        .expect("a line")
+        .to_owned()
+}
+
 async fn wait_for(what: &str, mut done: impl FnMut() -> bool) {
     let deadline = Instant::now() + Duration::from_secs(20);
     while !done() {
@@ -108,11 +117,7 @@ async fn a_stalled_upload_is_refused_with_408_and_leaves_no_file() {
         c.limits.import_idle_timeout_ms = 300;
     })
     .await;
-    let first = fixture("traversal-small.jsonl")
-        .lines()
-        .next()
-        .expect("a line")
-        .to_owned();
+    let first = first_line();
     let mut socket = open_upload(&app).await;
     send_chunk(&mut socket, &format!("{first}\n")).await;
     // Then nothing: the server answers once the idle timeout passes.
@@ -136,11 +141,7 @@ async fn a_stalled_upload_is_refused_with_408_and_leaves_no_file() {
 async fn a_cut_off_upload_leaves_no_file() {
     let dir = tempfile::tempdir().expect("tmp");
     let app = TestApp::spawn(dir.path(), |_| {}).await;
-    let first = fixture("traversal-small.jsonl")
-        .lines()
-        .next()
-        .expect("a line")
-        .to_owned();
+    let first = first_line();
     let mut socket = open_upload(&app).await;
     send_chunk(&mut socket, &format!("{first}\n")).await;
     let data_dir = dir.path().to_path_buf();

@@ -128,6 +128,16 @@ impl GuardedFetcher {
         address::refused(ip).map_or(Ok(()), Err)
     }
 
+    fn admit_literal(&self, ip: IpAddr, port: u16) -> Result<Vec<SocketAddr>, FetchError> {
+        match self.judge(ip, port) {
+            Ok(()) => Ok(vec![SocketAddr::new(ip, port)]),
+            Err(why) => Err(FetchError::Forbidden {
+                what: ip.to_string(),
+                why,
+            }),
+        }
+    }
+
     /// The addresses `url` may be fetched from, or why it may not: steps 1–3 of the module
     /// docs. Connects nowhere.
     pub async fn admit(&self, url: &Url) -> Result<Vec<SocketAddr>, FetchError> {
@@ -143,22 +153,10 @@ impl GuardedFetcher {
         let host = url
             .host()
             .ok_or_else(|| FetchError::BadUrl("the URL has no host".into()))?;
-        let literal = match host {
-            Host::Ipv4(a) => Some(IpAddr::V4(a)),
-            Host::Ipv6(a) => Some(IpAddr::V6(a)),
-            Host::Domain(_) => None,
-        };
-        if let Some(ip) = literal {
-            return match self.judge(ip, port) {
-                Ok(()) => Ok(vec![SocketAddr::new(ip, port)]),
-                Err(why) => Err(FetchError::Forbidden {
-                    what: ip.to_string(),
-                    why,
-                }),
-            };
-        }
-        let Host::Domain(name) = host else {
-            unreachable!("literals returned above")
+        let name = match host {
+            Host::Domain(name) => name,
+            Host::Ipv4(a) => return self.admit_literal(IpAddr::V4(a), port),
+            Host::Ipv6(a) => return self.admit_literal(IpAddr::V6(a), port),
         };
         let resolved =
             self.resolver

@@ -341,20 +341,7 @@ mod tests {
         let pool = Arc::new(CpuPool::start(1, &Handle::current()).expect("pool"));
         let order = Arc::new(std::sync::Mutex::new(Vec::new()));
         let mut all = tokio::task::JoinSet::new();
-        let (started_tx, started_rx) = std::sync::mpsc::channel::<()>();
-        let (release_tx, release_rx) = std::sync::mpsc::channel::<()>();
-        let busy = pool.clone();
-        all.spawn(async move {
-            busy.run_in(Lane::Background, move || {
-                let _ = started_tx.send(());
-                let _ = release_rx.recv();
-            })
-            .await
-        });
-        tokio::task::spawn_blocking(move || started_rx.recv())
-            .await
-            .expect("blocking")
-            .expect("the first job started");
+        let release_tx = occupy(&pool).await;
         for (queued, (lane, name)) in jobs.into_iter().enumerate() {
             let (job_pool, order) = (pool.clone(), order.clone());
             all.spawn(async move {
