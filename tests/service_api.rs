@@ -1138,6 +1138,78 @@ async fn overload_is_shed_with_503_and_retry_after() {
     app.stop().await;
 }
 
+/// Deleting past a fifth of the index answers each delete at once and compacts in the
+/// background: the tombstones go back to 0, the deleted places are never answered, and the
+/// others still are.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn deletes_compact_the_index_in_the_background() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let app = imported_app(dir.path()).await;
+    let (_, page) = app.get_json("/places?limit=100").await;
+    let places = page["places"].as_array().expect("places").clone();
+    let deleted: Vec<i64> = places[..3]
+        .iter()
+        .map(|p| p["id"].as_i64().expect("id"))
+        .collect();
+    for id in &deleted {
+        let r = app
+            .client
+            .delete(app.url(&format!("/places/{id}")))
+            .send()
+            .await
+            .expect("delete");
+        assert_eq!(r.status(), 204);
+    }
+    let tombstones = || async {
+        let text = app
+            .client
+            .get(app.url("/metrics"))
+            .send()
+            .await
+            .expect("metrics")
+            .text()
+            .await
+            .expect("text");
+        text.lines()
+            .find_map(|l| l.strip_prefix("t2g_index_tombstones "))
+            .and_then(|v| v.trim().parse::<f64>().ok())
+    };
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while tombstones().await != Some(0.0) {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the index was not compacted"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    let (status, ready) = app.get_json("/readyz").await;
+    assert_eq!(status, 200);
+    assert_eq!(ready["places"], places.len() - deleted.len(), "{ready}");
+    for p in &places {
+        let key = p["key"].as_str().expect("key");
+        let (_, got) = app.get_json(&format!("/places/{}", p["id"])).await;
+        let text = got["frames"][0]["description"]
+            .as_str()
+            .unwrap_or("a place")
+            .to_owned();
+        let (status, out) = app
+            .post_json("/queries", &json!({"text": text, "k": 10}))
+            .await;
+        if deleted.contains(&p["id"].as_i64().expect("id")) {
+            // Its text may still match the others; it is never answered itself.
+            let ids: Vec<i64> = out["candidates"]
+                .as_array()
+                .map(|c| c.iter().filter_map(|c| c["place_id"].as_i64()).collect())
+                .unwrap_or_default();
+            assert!(ids.iter().all(|id| !deleted.contains(id)), "{key}: {out}");
+        } else {
+            assert_eq!(status, 200, "{out}");
+            assert_eq!(out["candidates"][0]["key"], key, "{out}");
+        }
+    }
+    app.stop().await;
+}
+
 /// With a read key alone, not one write succeeds, whatever key is presented, and the
 /// refusal says why; reads work with the key.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
