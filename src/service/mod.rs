@@ -85,8 +85,6 @@ pub struct Service {
     pub embed_queue: embed_queue::EmbedQueue,
     /// Place graphs of recent results, parsed.
     pub place_graphs: place_graphs::PlaceGraphCache,
-    /// A compaction of the index is queued or running ([`Service::delete_place`]).
-    compacting: std::sync::atomic::AtomicBool,
     loaded: OnceLock<Loaded>,
     load_error: OnceLock<String>,
     started: Instant,
@@ -141,7 +139,6 @@ impl Service {
             matches,
             embed_queue: embed_queue::EmbedQueue::default(),
             place_graphs: place_graphs::PlaceGraphCache::default(),
-            compacting: std::sync::atomic::AtomicBool::new(false),
             loaded: OnceLock::new(),
             load_error: OnceLock::new(),
             started: Instant::now(),

@@ -14,13 +14,6 @@ use crate::graph::stats::stats;
 use crate::search::{IndexedPlace, PlaceMeta};
 use crate::store::{NewFrame, NewPlace, PlaceFilter, StoredPlace, UpsertOutcome};
 
-/// HNSW cannot delete: the index is rebuilt once tombstones pass this share of it.
-const COMPACT_AT_TOMBSTONES: f64 = 0.2;
-
-fn poisoned() -> ServiceError {
-    ServiceError::Internal("index lock poisoned".into())
-}
-
 pub const DEFAULT_TRAVERSAL: &str = "default";
 
 /// Places embedded per CPU job by [`Service::embed_places_in`]: small enough that a request
@@ -200,7 +193,10 @@ impl Service {
                 .with_views(&prepared.frame_graphs),
             );
         }
-        let mut engine = loaded.engine.write().map_err(|_| poisoned())?;
+        let mut engine = loaded
+            .engine
+            .write()
+            .map_err(|_| ServiceError::Internal("index lock poisoned".into()))?;
         for place in built {
             engine.upsert(place)?;
         }
@@ -236,6 +232,7 @@ impl Service {
     /// find the index stale only after single writes.
     pub fn refresh_index(&self) -> Result<(), ServiceError> {
         let loaded = self.loaded()?;
+        let poisoned = || ServiceError::Internal("index lock poisoned".into());
         if !loaded
             .engine
             .read()
@@ -262,59 +259,23 @@ impl Service {
         }
     }
 
-    pub async fn delete_place(self: &Arc<Self>, id: i64) -> Result<(), ServiceError> {
+    pub async fn delete_place(&self, id: i64) -> Result<(), ServiceError> {
         let loaded = self.loaded()?;
         if !self.store.delete_place(id).await? {
             return Err(ServiceError::NotFound(format!("no place with id {id}")));
         }
         self.place_graphs.invalidate(id);
-        let compact = {
-            let mut engine = loaded.engine.write().map_err(|_| poisoned())?;
-            engine.remove(id);
-            metrics::gauge!("t2g_index_places").set(engine.len() as f64);
-            engine.tombstone_ratio() > COMPACT_AT_TOMBSTONES
-        };
-        if compact {
-            self.compact_later();
+        let mut engine = loaded
+            .engine
+            .write()
+            .map_err(|_| ServiceError::Internal("index lock poisoned".into()))?;
+        engine.remove(id);
+        // HNSW cannot delete: rebuild once tombstones are a fifth of the index.
+        if engine.tombstone_ratio() > 0.2 {
+            engine.compact();
         }
+        metrics::gauge!("t2g_index_places").set(engine.len() as f64);
         Ok(())
-    }
-
-    /// Rebuilds the index without its tombstones in the CPU pool's background lane, once at
-    /// a time: the delete that crossed the threshold is answered first, and the rebuild
-    /// (the groups and the leaders' HNSW) runs off the async workers, like an import batch.
-    fn compact_later(self: &Arc<Self>) {
-        if self
-            .compacting
-            .swap(true, std::sync::atomic::Ordering::SeqCst)
-        {
-            return;
-        }
-        let this = self.clone();
-        tokio::spawn(async move {
-            let result = this
-                .cpu_in(Lane::Background, |s| {
-                    let loaded = s.loaded()?;
-                    let mut engine = loaded.engine.write().map_err(|_| poisoned())?;
-                    // Another writer may have compacted meanwhile.
-                    if engine.tombstone_ratio() > COMPACT_AT_TOMBSTONES {
-                        let started = std::time::Instant::now();
-                        engine.compact();
-                        tracing::info!(
-                            places = engine.len(),
-                            seconds = started.elapsed().as_secs_f64(),
-                            "index compacted"
-                        );
-                    }
-                    Ok(())
-                })
-                .await;
-            this.compacting
-                .store(false, std::sync::atomic::Ordering::SeqCst);
-            if let Err(e) = result {
-                tracing::warn!(error = %e, "compacting the index failed");
-            }
-        });
     }
 
     pub async fn list_places(&self, filter: PlaceFilter) -> Result<PlacePageOut, ServiceError> {
