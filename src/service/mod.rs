@@ -40,6 +40,9 @@ pub struct Loaded {
     pub engine: RwLock<Engine>,
     /// The index's statistics when last read without waiting ([`Loaded::index_stats`]).
     last_stats: std::sync::Mutex<Option<crate::search::engine::EngineStats>>,
+    /// Places in the index, stored by each writer before it releases the write lock, so
+    /// that readers count them without waiting ([`Loaded::index_len`]).
+    places: std::sync::atomic::AtomicUsize,
 }
 
 impl Loaded {
@@ -54,17 +57,18 @@ impl Loaded {
         *last
     }
 
-    /// Places in the index, without waiting for a writer (as [`Self::index_stats`]).
+    /// Places in the index, without waiting for a writer.
     pub fn index_len(&self) -> usize {
-        match self.engine.try_read() {
-            Ok(engine) => engine.len(),
-            Err(_) => self
-                .last_stats
-                .lock()
-                .ok()
-                .and_then(|s| s.map(|s| s.places))
-                .unwrap_or(0),
-        }
+        self.places.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// Called by writers with the index they hold: keeps [`Self::index_len`] and the
+    /// `t2g_index_places` gauge in step.
+    pub(crate) fn record_len(&self, engine: &Engine) {
+        let places = engine.len();
+        self.places
+            .store(places, std::sync::atomic::Ordering::Relaxed);
+        metrics::gauge!("t2g_index_places").set(places as f64);
     }
 }
 
@@ -167,6 +171,7 @@ impl Service {
             seconds = started.elapsed().as_secs_f64(),
             "index rebuilt from the database"
         );
+        let places = std::sync::atomic::AtomicUsize::new(engine.len());
         metrics::gauge!("t2g_index_places").set(engine.len() as f64);
         if self
             .loaded
@@ -174,6 +179,7 @@ impl Service {
                 models,
                 engine: RwLock::new(engine),
                 last_stats: std::sync::Mutex::new(None),
+                places,
             })
             .is_err()
         {

@@ -203,7 +203,7 @@ impl Service {
         if refresh {
             timed_refresh(&mut engine);
         }
-        metrics::gauge!("t2g_index_places").set(engine.len() as f64);
+        loaded.record_len(&engine);
         Ok(())
     }
 
@@ -274,7 +274,7 @@ impl Service {
         if engine.tombstone_ratio() > 0.2 {
             engine.compact();
         }
-        metrics::gauge!("t2g_index_places").set(engine.len() as f64);
+        loaded.record_len(&engine);
         Ok(())
     }
 
