@@ -12,6 +12,19 @@ cd "$(dirname "$0")/.."
 # The phrase-encoder tests and bench need models/encoder/ (idempotent; ~1 s when installed).
 scripts/setup-models.sh
 
+# The browser tests (tests/ui_browser.rs) drive Debian's headless Chromium over WebDriver.
+# As root, install them when missing; otherwise say what to install (the tests never skip).
+if ! command -v chromium >/dev/null 2>&1 || ! command -v chromedriver >/dev/null 2>&1; then
+  if [ "$(id -u)" -eq 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "test.sh: installing chromium and chromium-driver for the browser tests"
+    (apt-get install -y -q chromium chromium-driver >/dev/null 2>&1 ||
+      { apt-get update -q >/dev/null 2>&1 && apt-get install -y -q chromium chromium-driver >/dev/null; })
+  else
+    echo "test.sh: the browser tests need chromium and chromium-driver; run as root or: sudo apt-get install chromium chromium-driver" >&2
+    exit 1
+  fi
+fi
+
 echo "test.sh: vector kernels T2G_SIMD=${T2G_SIMD:-auto}; CPU: $(sed -n 's/^model name[[:space:]]*: //p' /proc/cpuinfo 2>/dev/null | head -n 1)"
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT

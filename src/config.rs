@@ -16,6 +16,7 @@ use crate::search::alpha::AlphaStrategy;
 pub use crate::search::config::SearchConfig;
 pub use crate::service::config::{
     AuthConfig, LimitsConfig, ModelsConfig, ParseConfig, RetentionConfig, ServerConfig,
+    UiConfig,
 };
 pub use crate::store::StoreConfig;
 
@@ -49,6 +50,8 @@ pub struct Config {
     pub vlm: ChatConfig,
     /// The LLM scene-graph parser (used when parse.backend = "llm").
     pub llm: ChatConfig,
+    /// The browser page at `/`.
+    pub ui: UiConfig,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -119,6 +122,7 @@ impl Config {
         AlphaStrategy::from_config(&self.search.alpha.strategy, &self.search.alpha)
             .map_err(|e| ConfigError::Invalid(format!("search.alpha: {e}")))?;
         self.search.validate().map_err(ConfigError::Invalid)?;
+        self.ui.tile_origin().map_err(ConfigError::Invalid)?;
         Ok(())
     }
 }

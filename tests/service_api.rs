@@ -294,6 +294,29 @@ async fn import_query_explain_and_reimport() {
             .starts_with("text/vnd.graphviz")
     );
     assert!(dot.text().await.expect("text").contains("digraph"));
+    let svg = app
+        .client
+        .get(app.url(&format!("/explain/{match_id}?format=svg")))
+        .send()
+        .await
+        .expect("svg");
+    assert_eq!(svg.status(), 200);
+    assert!(
+        svg.headers()["content-type"]
+            .to_str()
+            .unwrap()
+            .starts_with("image/svg+xml")
+    );
+    let svg = svg.text().await.expect("text");
+    assert!(svg.contains("<svg") && svg.trim_end().ends_with("</svg>"), "{svg}");
+    assert!(svg.contains("<title>Why place "), "the drawing has a title: {svg}");
+    let bad = app
+        .client
+        .get(app.url(&format!("/explain/{match_id}?format=png")))
+        .send()
+        .await
+        .expect("png");
+    assert_eq!(bad.status(), 422);
 
     // Re-importing the same traversal changes nothing and duplicates nothing.
     let job = app.import(&fixture("traversal-small.jsonl"), None).await;

@@ -6,6 +6,7 @@ pub mod error;
 pub mod extract;
 pub mod metrics;
 pub mod openapi;
+pub mod page;
 pub mod routes;
 
 use std::any::Any;
@@ -67,6 +68,7 @@ pub fn router(service: Arc<Service>) -> Router {
     let timeout = Duration::from_millis(service.config.server.request_timeout_ms);
     Router::new()
         .merge(SwaggerUi::new("/docs").url("/openapi.json", openapi::ApiDoc::openapi()))
+        .merge(page::routes(&service))
         .merge(api)
         .layer(CatchPanicLayer::custom(panic_response))
         .layer(axum::middleware::from_fn_with_state(timeout, time_limit))

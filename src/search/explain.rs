@@ -443,6 +443,8 @@ pub fn explain(
 }
 
 mod dot;
+mod drawing;
+mod svg;
 mod summary;
 
 use summary::summarise;

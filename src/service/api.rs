@@ -269,7 +269,7 @@ pub struct Readiness {
 #[derive(Debug, Clone, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct ExplainParams {
-    /// `json` (default) or `dot` (Graphviz).
+    /// `json` (default), `dot` (Graphviz) or `svg` (a drawing laid out by the server).
     pub format: Option<String>,
 }
 

@@ -1,5 +1,5 @@
 //! Configuration sections of the service: `[server]`, `[limits]`, `[models]`, `[auth]`,
-//! `[parse]` and `[retention]`.
+//! `[parse]`, `[retention]` and `[ui]`.
 
 use std::path::PathBuf;
 
@@ -249,5 +249,55 @@ impl Default for RetentionConfig {
             matches_hours: 24.0,
             prune_interval_s: 300,
         }
+    }
+}
+
+/// The browser page served at `/`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct UiConfig {
+    /// Serve the page at `/` and its assets under `/ui/`.
+    pub enabled: bool,
+    /// Map tiles for online deployments, as `https://host/{z}/{x}/{y}.png` (Web Mercator).
+    /// Unset = the map draws no tiles, only the places to scale. The tile server's origin
+    /// is the one foreign origin the page's Content-Security-Policy then allows.
+    pub tile_url: Option<String>,
+    /// Credit shown under the map when tiles are drawn (most tile servers require one).
+    pub tile_attribution: Option<String>,
+}
+
+impl Default for UiConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            tile_url: None,
+            tile_attribution: None,
+        }
+    }
+}
+
+impl UiConfig {
+    /// The tile server's origin (`https://host[:port]`), once `tile_url` is checked.
+    pub fn tile_origin(&self) -> Result<Option<String>, String> {
+        let Some(url) = self.tile_url.as_deref().filter(|u| !u.trim().is_empty()) else {
+            return Ok(None);
+        };
+        let parsed = reqwest::Url::parse(url)
+            .map_err(|e| format!("ui.tile_url: not a URL ({e}): {url:?}"))?;
+        if !matches!(parsed.scheme(), "https" | "http") {
+            return Err(format!("ui.tile_url: must be http(s), got {url:?}"));
+        }
+        for part in ["{z}", "{x}", "{y}"] {
+            if !url.contains(part) {
+                return Err(format!("ui.tile_url: needs {part}, got {url:?}"));
+            }
+        }
+        let host = parsed
+            .host_str()
+            .ok_or_else(|| format!("ui.tile_url: no host in {url:?}"))?;
+        Ok(Some(match parsed.port() {
+            Some(port) => format!("{}://{host}:{port}", parsed.scheme()),
+            None => format!("{}://{host}", parsed.scheme()),
+        }))
     }
 }

@@ -231,6 +231,27 @@ impl Service {
     ) -> Result<MatchExplanation, ServiceError> {
         self.explain_match(match_id).await
     }
+
+    /// The explanation drawn as SVG (`GET /explain/{id}?format=svg`), laid out on the CPU
+    /// pool: a large place graph takes tens of milliseconds.
+    pub async fn explanation_svg(self: &Arc<Self>, match_id: &str) -> Result<String, ServiceError> {
+        let stored = self.explain_match(match_id).await?;
+        self.cpu_admitted("explain", move |_| {
+            let title = format!(
+                "Why place {} ({}, {}) matched at rank {}",
+                stored.place.key, stored.place.traversal, stored.place.id, stored.rank
+            );
+            stored
+                .explanation
+                .to_svg(&stored.query_graph, &stored.place_graph, &title)
+                .ok_or_else(|| {
+                    ServiceError::Internal(
+                        "the graph layout failed on this explanation; ?format=dot has it".into(),
+                    )
+                })
+        })
+        .await
+    }
 }
 
 /// The request as stored with the query: images are replaced by their size.

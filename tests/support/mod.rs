@@ -5,3 +5,4 @@ pub mod app;
 pub mod child;
 pub mod openai_server;
 pub mod serve_process;
+pub mod browser;

@@ -25,17 +25,23 @@ pub async fn query(
 }
 
 /// Why a place matched: correspondences, agreeing relations, unmatched objects, shared
-/// shortest-path features and the score decomposition; `?format=dot` for Graphviz.
+/// shortest-path features and the score decomposition; `?format=dot` for Graphviz,
+/// `?format=svg` for a drawing laid out by the server.
 #[utoipa::path(get, path = "/explain/{match_id}", tag = "queries",
     params(("match_id" = String, Path, description = "From a query candidate"), ExplainParams),
     responses((status = 200, body = MatchExplanation),
         (status = 200, description = "Graphviz DOT", content_type = "text/vnd.graphviz", body = String),
+        (status = 200, description = "SVG drawing", content_type = "image/svg+xml", body = String),
         (status = 404, body = Problem), (status = 422, body = Problem)))]
 pub async fn explain(
     State(service): State<Arc<Service>>,
     Path(match_id): Path<String>,
     Query(params): Query<ExplainParams>,
 ) -> Result<Response, ServiceError> {
+    if params.format.as_deref() == Some("svg") {
+        let svg = service.explanation_svg(&match_id).await?;
+        return Ok(([(header::CONTENT_TYPE, "image/svg+xml; charset=utf-8")], svg).into_response());
+    }
     let stored = service.explanation(&match_id).await?;
     match params.format.as_deref() {
         None | Some("json") => Ok(axum::Json(stored).into_response()),
@@ -50,7 +56,7 @@ pub async fn explain(
                 .into_response())
         }
         Some(other) => Err(ServiceError::Invalid(format!(
-            "format: expected json or dot, got {other:?}"
+            "format: expected json, dot or svg, got {other:?}"
         ))),
     }
 }
