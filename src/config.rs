@@ -15,8 +15,7 @@ pub use crate::place::GraphConfig;
 use crate::search::alpha::AlphaStrategy;
 pub use crate::search::config::SearchConfig;
 pub use crate::service::config::{
-    AuthConfig, LimitsConfig, ModelsConfig, ParseConfig, RetentionConfig, ServerConfig,
-    UiConfig,
+    AuthConfig, LimitsConfig, ModelsConfig, ParseConfig, RetentionConfig, ServerConfig, UiConfig,
 };
 pub use crate::store::StoreConfig;
 

@@ -14,8 +14,10 @@ const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/data/street36
 fn recall_row(queries_file: &str, options: TfidfOptions) -> Option<Vec<f64>> {
     let dir = Path::new(DATA);
     if !dir.join("val-database.jsonl").exists() {
-        eprintln!("note: {DATA} is absent; skipping the baseline parity check");
-        return None;
+        // A missing data set fails the test, saying so: it never passes silently.
+        panic!(
+            "{DATA}/val-database.jsonl is missing: the baseline parity check needs ../shared/ beside the checkout"
+        );
     }
     let builder = PlaceBuilder::from_config(&Default::default()).expect("builder");
     let db = Side::load(&dir.join("val-database.jsonl"), &builder).expect("database");

@@ -72,10 +72,9 @@ fn parses_every_validation_description() {
         env!("CARGO_MANIFEST_DIR"),
         "/../shared/data/street360loc/val-all.jsonl"
     );
-    let Ok(text) = std::fs::read_to_string(path) else {
-        println!("note: {path} not found, skipping the validation-set check");
-        return;
-    };
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| {
+        panic!("{path}: {e}; the validation-set check needs ../shared/ beside the checkout")
+    });
     let parser = RuleParser::builtin();
     let vocab = parser.vocabulary();
     let (mut frames, mut nodes, mut empty) = (0usize, 0usize, Vec::new());

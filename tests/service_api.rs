@@ -308,8 +308,14 @@ async fn import_query_explain_and_reimport() {
             .starts_with("image/svg+xml")
     );
     let svg = svg.text().await.expect("text");
-    assert!(svg.contains("<svg") && svg.trim_end().ends_with("</svg>"), "{svg}");
-    assert!(svg.contains("<title>Why place "), "the drawing has a title: {svg}");
+    assert!(
+        svg.contains("<svg") && svg.trim_end().ends_with("</svg>"),
+        "{svg}"
+    );
+    assert!(
+        svg.contains("<title>Why place "),
+        "the drawing has a title: {svg}"
+    );
     let bad = app
         .client
         .get(app.url(&format!("/explain/{match_id}?format=png")))

@@ -57,8 +57,13 @@ async fn reveal(browser: &Browser, tab: &str, css: &str) {
 /// Imports the fixture through the page and waits for its job to succeed.
 async fn import_through_the_page(browser: &Browser) {
     reveal(browser, "import", "[data-testid=\"import-file\"]").await;
-    let input = browser.wait_for("[data-testid=\"import-file\"]", 1, WAIT).await;
-    input[0].send_keys(&fixture()).await.expect("choose the file");
+    let input = browser
+        .wait_for("[data-testid=\"import-file\"]", 1, WAIT)
+        .await;
+    input[0]
+        .send_keys(&fixture())
+        .await
+        .expect("choose the file");
     click(browser, "[data-testid=\"import-start\"]").await;
     browser
         .wait_until(
@@ -67,7 +72,9 @@ async fn import_through_the_page(browser: &Browser) {
             WAIT,
         )
         .await;
-    let progress = browser.wait_for("[data-testid=\"import-progress\"]", 1, WAIT).await[0]
+    let progress = browser
+        .wait_for("[data-testid=\"import-progress\"]", 1, WAIT)
+        .await[0]
         .text()
         .await
         .expect("progress text");
@@ -80,17 +87,25 @@ async fn import_through_the_page(browser: &Browser) {
 /// Asks in words (Enter submits) and returns the candidates' place ids.
 async fn ask(browser: &Browser, text: &str) -> Vec<i64> {
     reveal(browser, "ask", "[data-testid=\"query-text\"]").await;
-    let box_ = browser.wait_for("[data-testid=\"query-text\"]", 1, WAIT).await;
+    let box_ = browser
+        .wait_for("[data-testid=\"query-text\"]", 1, WAIT)
+        .await;
     box_[0].clear().await.expect("clear the query");
     box_[0].send_keys(text).await.expect("type the query");
     box_[0]
         .send_keys(&char::from(Key::Enter).to_string())
         .await
         .expect("Enter submits");
-    let candidates = browser.wait_for("[data-testid=\"candidate\"]", 1, WAIT).await;
+    let candidates = browser
+        .wait_for("[data-testid=\"candidate\"]", 1, WAIT)
+        .await;
     let mut ids = Vec::new();
     for c in &candidates {
-        let id = c.attr("data-place-id").await.expect("attr").expect("data-place-id");
+        let id = c
+            .attr("data-place-id")
+            .await
+            .expect("attr")
+            .expect("data-place-id");
         ids.push(id.parse::<i64>().expect("a numeric place id"));
     }
     ids
@@ -108,7 +123,11 @@ async fn open_first_explanation(browser: &Browser) -> usize {
         )
         .await
         .expect("focus the first candidate");
-    assert_eq!(opened, Value::Bool(true), "the first candidate takes keyboard focus");
+    assert_eq!(
+        opened,
+        Value::Bool(true),
+        "the first candidate takes keyboard focus"
+    );
     browser
         .client
         .active_element()
@@ -117,13 +136,22 @@ async fn open_first_explanation(browser: &Browser) -> usize {
         .send_keys(&char::from(Key::Enter).to_string())
         .await
         .expect("Enter opens it");
-    browser.wait_for("[data-testid=\"explanation\"]", 1, WAIT).await;
-    let matched = browser.wait_for("[data-testid=\"matched-node\"]", 2, WAIT).await;
-    let summary = browser.wait_for("[data-testid=\"explanation-summary\"]", 1, WAIT).await[0]
+    browser
+        .wait_for("[data-testid=\"explanation\"]", 1, WAIT)
+        .await;
+    let matched = browser
+        .wait_for("[data-testid=\"matched-node\"]", 2, WAIT)
+        .await;
+    let summary = browser
+        .wait_for("[data-testid=\"explanation-summary\"]", 1, WAIT)
+        .await[0]
         .text()
         .await
         .expect("summary");
-    assert!(summary.starts_with("Matched"), "the summary sentence is shown: {summary:?}");
+    assert!(
+        summary.starts_with("Matched"),
+        "the summary sentence is shown: {summary:?}"
+    );
     matched.len()
 }
 
@@ -147,7 +175,8 @@ async fn downloaded(browser: &Browser, suffix: &str) -> String {
             Instant::now() < deadline,
             "no *{suffix} in {}: {:?}",
             browser.downloads.display(),
-            std::fs::read_dir(&browser.downloads).map(|d| d.flatten().map(|e| e.path()).collect::<Vec<_>>())
+            std::fs::read_dir(&browser.downloads)
+                .map(|d| d.flatten().map(|e| e.path()).collect::<Vec<_>>())
         );
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
@@ -155,11 +184,20 @@ async fn downloaded(browser: &Browser, suffix: &str) -> String {
 
 async fn assert_clean(browser: &Browser, origin: &str, when: &str) {
     let problems = browser.problems().await;
-    assert!(problems.is_empty(), "{when}: console errors or failed loads: {problems:#?}");
+    assert!(
+        problems.is_empty(),
+        "{when}: console errors or failed loads: {problems:#?}"
+    );
     let foreign = browser.foreign_requests(origin).await;
-    assert!(foreign.is_empty(), "{when}: requests to another origin: {foreign:?}");
+    assert!(
+        foreign.is_empty(),
+        "{when}: requests to another origin: {foreign:?}"
+    );
     let violations = browser.axe_violations().await;
-    assert!(violations.is_empty(), "{when}: axe-core WCAG 2.1 AA violations: {violations:#?}");
+    assert!(
+        violations.is_empty(),
+        "{when}: axe-core WCAG 2.1 AA violations: {violations:#?}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -167,8 +205,14 @@ async fn an_operator_imports_asks_and_sees_why_in_the_browser() {
     let data = tempfile::tempdir().expect("data dir");
     let (server, http) = serve(data.path(), &[]).await;
     let browser = Browser::start(1280, 800).await;
-    browser.client.goto(&server.url("/")).await.expect("open the page");
-    browser.wait_for("[data-testid=\"query-text\"]", 1, WAIT).await;
+    browser
+        .client
+        .goto(&server.url("/"))
+        .await
+        .expect("open the page");
+    browser
+        .wait_for("[data-testid=\"query-text\"]", 1, WAIT)
+        .await;
     browser.screenshot("page-empty-1280").await;
 
     import_through_the_page(&browser).await;
@@ -180,21 +224,57 @@ async fn an_operator_imports_asks_and_sees_why_in_the_browser() {
         .json::<Value>()
         .await
         .expect("json");
-    assert_eq!(listed["places"].as_array().map(Vec::len), Some(10), "the page imported 10 places");
+    assert_eq!(
+        listed["places"].as_array().map(Vec::len),
+        Some(10),
+        "the page imported 10 places"
+    );
     browser.screenshot("import-1280").await;
 
-    let ids = ask(&browser, "a red brick church with a white steeple next to a small park").await;
-    assert!(!ids.is_empty() && ids.len() <= 10, "candidates are listed: {ids:?}");
+    // Browse: the imported places are listed, and one opens with its graph.
+    let rows = browser
+        .wait_for("[data-testid=\"place-row\"]", 10, WAIT)
+        .await;
+    assert_eq!(
+        rows.len(),
+        10,
+        "the browse list shows the 10 imported places"
+    );
+    click(&browser, "[data-testid=\"place-open\"]").await;
+    browser
+        .wait_for(
+            "[data-testid=\"place-detail\"] [data-testid=\"graph-node\"]",
+            3,
+            WAIT,
+        )
+        .await;
+
+    let ids = ask(
+        &browser,
+        "a red brick church with a white steeple next to a small park",
+    )
+    .await;
+    assert!(
+        !ids.is_empty() && ids.len() <= 10,
+        "candidates are listed: {ids:?}"
+    );
     browser.wait_for("[data-testid=\"map\"]", 1, WAIT).await;
     browser.screenshot("candidates-1280").await;
     let matched = open_first_explanation(&browser).await;
-    assert!(matched >= 2, "matched nodes are highlighted in both graphs: {matched}");
+    assert!(
+        matched >= 2,
+        "matched nodes are highlighted in both graphs: {matched}"
+    );
     browser.screenshot("explanation-1280").await;
 
     // The drawing downloads through fetch + Blob.
     click(&browser, "[data-testid=\"download-svg\"]").await;
     let svg = downloaded(&browser, ".svg").await;
-    assert!(svg.contains("<svg") && svg.contains("<title>"), "an SVG drawing: {}", &svg[..svg.len().min(200)]);
+    assert!(
+        svg.contains("<svg") && svg.contains("<title>"),
+        "an SVG drawing: {}",
+        &svg[..svg.len().min(200)]
+    );
 
     assert_clean(&browser, &server.base, "at 1280×800").await;
     browser.full_page_screenshot("page-full-1280").await;
@@ -222,7 +302,10 @@ async fn an_operator_imports_asks_and_sees_why_in_the_browser() {
         )
         .await
         .expect("widths");
-    assert!(overflow.as_f64().unwrap_or(f64::MAX) <= 1.0, "no horizontal scroll at 390 px: {overflow}");
+    assert!(
+        overflow.as_f64().unwrap_or(f64::MAX) <= 1.0,
+        "no horizontal scroll at 390 px: {overflow}"
+    );
     browser.screenshot("explanation-390").await;
     assert_clean(&browser, &server.base, "at 390×844").await;
     browser.close().await;
@@ -233,23 +316,57 @@ async fn with_keys_on_the_page_asks_for_one_and_keeps_it_for_the_session() {
     let data = tempfile::tempdir().expect("data dir");
     let (server, http) = serve(
         data.path(),
-        &[("T2G_AUTH__READ_KEY", READ_KEY), ("T2G_AUTH__ADMIN_KEY", ADMIN_KEY)],
+        &[
+            ("T2G_AUTH__READ_KEY", READ_KEY),
+            ("T2G_AUTH__ADMIN_KEY", ADMIN_KEY),
+        ],
     )
     .await;
     // The page and its assets are open; the API is not.
-    for path in ["/", "/ui/app.js", "/ui/app.css", "/ui/favicon.svg", "/ui/config.json"] {
+    for path in [
+        "/",
+        "/ui/app.js",
+        "/ui/app.css",
+        "/ui/favicon.svg",
+        "/ui/config.json",
+    ] {
         let r = http.get(server.url(path)).send().await.expect("get");
         assert_eq!(r.status(), 200, "{path} is open without a key");
-        let csp = r.headers().get("content-security-policy").and_then(|v| v.to_str().ok()).unwrap_or("");
-        assert!(csp.contains("default-src 'none'") && csp.contains("connect-src 'self'"), "{path}: CSP {csp:?}");
+        let csp = r
+            .headers()
+            .get("content-security-policy")
+            .and_then(|v| v.to_str().ok())
+            .unwrap_or("");
+        assert!(
+            csp.contains("default-src 'none'") && csp.contains("connect-src 'self'"),
+            "{path}: CSP {csp:?}"
+        );
     }
-    let config: Value = http.get(server.url("/ui/config.json")).send().await.expect("get").json().await.expect("json");
+    let config: Value = http
+        .get(server.url("/ui/config.json"))
+        .send()
+        .await
+        .expect("get")
+        .json()
+        .await
+        .expect("json");
     assert_eq!(config["keys"]["read"], true);
     assert_eq!(config["keys"]["admin"], true);
-    assert_eq!(http.get(server.url("/places")).send().await.expect("get").status(), 401);
+    assert_eq!(
+        http.get(server.url("/places"))
+            .send()
+            .await
+            .expect("get")
+            .status(),
+        401
+    );
 
     let browser = Browser::start(1280, 800).await;
-    browser.client.goto(&server.url("/")).await.expect("open the page");
+    browser
+        .client
+        .goto(&server.url("/"))
+        .await
+        .expect("open the page");
     let key = browser.wait_for("[data-testid=\"api-key\"]", 1, WAIT).await;
     key[0].send_keys(ADMIN_KEY).await.expect("type the key");
     click(&browser, "[data-testid=\"api-key-submit\"]").await;
@@ -262,14 +379,22 @@ async fn with_keys_on_the_page_asks_for_one_and_keeps_it_for_the_session() {
         )
         .await
         .expect("storage");
-    assert_eq!(stored, serde_json::json!([true, false, ""]), "the key is in session storage only");
+    assert_eq!(
+        stored,
+        serde_json::json!([true, false, ""]),
+        "the key is in session storage only"
+    );
 
     import_through_the_page(&browser).await;
     ask(&browser, "a black lamppost next to a wooden bench").await;
     open_first_explanation(&browser).await;
     click(&browser, "[data-testid=\"download-json\"]").await;
-    let json: Value = serde_json::from_str(&downloaded(&browser, ".json").await).expect("a JSON download");
-    assert!(json["explanation"]["summary"].is_string(), "the explanation JSON, fetched with the key");
+    let json: Value =
+        serde_json::from_str(&downloaded(&browser, ".json").await).expect("a JSON download");
+    assert!(
+        json["explanation"]["summary"].is_string(),
+        "the explanation JSON, fetched with the key"
+    );
     browser.screenshot("explanation-keys-1280").await;
     assert_clean(&browser, &server.base, "with keys on").await;
     browser.close().await;
@@ -290,12 +415,22 @@ async fn ui_timing() {
         .expect("../shared/data/street360loc/val-database.jsonl");
     let queries = std::fs::read_to_string(shared.join("val-queries.jsonl"))
         .expect("../shared/data/street360loc/val-queries.jsonl");
-    let places: String = database.lines().take(500).map(|l| format!("{l}\n")).collect();
-    let runs: usize = std::env::var("T2G_UI_RUNS").ok().and_then(|v| v.parse().ok()).unwrap_or(10);
+    let places: String = database
+        .lines()
+        .take(500)
+        .map(|l| format!("{l}\n"))
+        .collect();
+    let runs: usize = std::env::var("T2G_UI_RUNS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(10);
     let keys = std::env::var("T2G_UI_KEYS").is_ok_and(|v| v == "1");
     let mut envs = vec![];
     if keys {
-        envs = vec![("T2G_AUTH__READ_KEY", READ_KEY), ("T2G_AUTH__ADMIN_KEY", ADMIN_KEY)];
+        envs = vec![
+            ("T2G_AUTH__READ_KEY", READ_KEY),
+            ("T2G_AUTH__ADMIN_KEY", ADMIN_KEY),
+        ];
     }
     let data = tempfile::tempdir().expect("data dir");
     let (server, http) = serve(data.path(), &envs).await;
@@ -339,7 +474,9 @@ async fn ui_timing() {
     let (mut load, mut first, mut explain) = (vec![], vec![], vec![]);
     for (run, text) in texts.iter().enumerate() {
         browser.client.goto(&server.url("/")).await.expect("open");
-        browser.wait_for("[data-testid=\"query-text\"]", 1, WAIT).await;
+        browser
+            .wait_for("[data-testid=\"query-text\"]", 1, WAIT)
+            .await;
         if keys && run == 0 {
             let key = browser.wait_for("[data-testid=\"api-key\"]", 1, WAIT).await;
             key[0].send_keys(ADMIN_KEY).await.expect("key");
@@ -363,9 +500,14 @@ async fn ui_timing() {
             .await
             .expect("the t2g:ready mark");
         load.push(nav.as_f64().expect("ms"));
-        let box_ = browser.wait_for("[data-testid=\"query-text\"]", 1, WAIT).await;
+        let box_ = browser
+            .wait_for("[data-testid=\"query-text\"]", 1, WAIT)
+            .await;
         box_[0].send_keys(text).await.expect("type");
-        let ms = |v: Value| v.as_f64().unwrap_or_else(|| panic!("a delay in ms, got {v}"));
+        let ms = |v: Value| {
+            v.as_f64()
+                .unwrap_or_else(|| panic!("a delay in ms, got {v}"))
+        };
         first.push(ms(browser
             .client
             .execute_async(
@@ -408,6 +550,10 @@ async fn ui_timing() {
     report("GET / to interactive", 300.0, &mut load);
     report("submit to first candidates", 1000.0, &mut first);
     report("click to explanation drawn", 500.0, &mut explain);
-    assert!(browser.problems().await.is_empty(), "{:?}", browser.problems().await);
+    assert!(
+        browser.problems().await.is_empty(),
+        "{:?}",
+        browser.problems().await
+    );
     browser.close().await;
 }

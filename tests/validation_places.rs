@@ -15,8 +15,7 @@ const VAL_ALL: &str = concat!(
 
 fn places() -> Option<Vec<(String, Vec<FrameInput>)>> {
     if !Path::new(VAL_ALL).exists() {
-        eprintln!("note: {VAL_ALL} is absent; skipping the Street360Loc checks");
-        return None;
+        panic!("{VAL_ALL} is missing: the Street360Loc checks need ../shared/ beside the checkout");
     }
     let text = std::fs::read_to_string(VAL_ALL).expect("val-all.jsonl is readable");
     Some(

@@ -444,8 +444,8 @@ pub fn explain(
 
 mod dot;
 mod drawing;
-mod svg;
 mod summary;
+mod svg;
 
 use summary::summarise;
 

@@ -66,7 +66,10 @@ impl WebDriverCompatibleCommand for Cdp {
         base: &url::Url,
         session: Option<&str>,
     ) -> Result<url::Url, url::ParseError> {
-        base.join(&format!("session/{}/goog/cdp/execute", session.unwrap_or("")))
+        base.join(&format!(
+            "session/{}/goog/cdp/execute",
+            session.unwrap_or("")
+        ))
     }
 
     fn method_and_body(&self, _: &url::Url) -> (axum::http::Method, Option<String>) {
@@ -91,7 +94,10 @@ impl WebDriverCompatibleCommand for BrowserLog {
     }
 
     fn method_and_body(&self, _: &url::Url) -> (axum::http::Method, Option<String>) {
-        (axum::http::Method::POST, Some(json!({ "type": "browser" }).to_string()))
+        (
+            axum::http::Method::POST,
+            Some(json!({ "type": "browser" }).to_string()),
+        )
     }
 }
 
@@ -133,7 +139,10 @@ impl Browser {
             if ready {
                 break;
             }
-            assert!(Instant::now() < deadline, "chromedriver did not start within 30 s");
+            assert!(
+                Instant::now() < deadline,
+                "chromedriver did not start within 30 s"
+            );
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
         let profile = tempfile::tempdir().expect("profile dir");
@@ -160,13 +169,11 @@ impl Browser {
             }),
         );
         caps.insert("goog:loggingPrefs".into(), json!({ "browser": "ALL" }));
-        let client = ClientBuilder::new(
-            hyper_util::client::legacy::connect::HttpConnector::new(),
-        )
-        .capabilities(caps)
-        .connect(&base)
-        .await
-        .expect("a WebDriver session with headless Chromium");
+        let client = ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new())
+            .capabilities(caps)
+            .connect(&base)
+            .await
+            .expect("a WebDriver session with headless Chromium");
         client
             .issue_cmd(Cdp {
                 cmd: "Page.addScriptToEvaluateOnNewDocument",
@@ -209,10 +216,19 @@ impl Browser {
     }
 
     /// Waits up to `timeout` for `css` to match at least `n` elements.
-    pub async fn wait_for(&self, css: &str, n: usize, timeout: Duration) -> Vec<fantoccini::elements::Element> {
+    pub async fn wait_for(
+        &self,
+        css: &str,
+        n: usize,
+        timeout: Duration,
+    ) -> Vec<fantoccini::elements::Element> {
         let deadline = Instant::now() + timeout;
         loop {
-            let found = self.client.find_all(Locator::Css(css)).await.unwrap_or_default();
+            let found = self
+                .client
+                .find_all(Locator::Css(css))
+                .await
+                .unwrap_or_default();
             if found.len() >= n {
                 return found;
             }
@@ -258,7 +274,10 @@ impl Browser {
     pub async fn problems(&self) -> Vec<String> {
         let mut problems: Vec<String> = match self
             .client
-            .execute("return window.__t2gProblems || ['the error hook is missing'];", vec![])
+            .execute(
+                "return window.__t2gProblems || ['the error hook is missing'];",
+                vec![],
+            )
             .await
         {
             Ok(Value::Array(items)) => items.into_iter().map(|v| v.to_string()).collect(),
@@ -292,7 +311,9 @@ impl Browser {
             .into_iter()
             .flatten()
             .filter_map(Value::as_str)
-            .filter(|n| !(n.starts_with(origin) || n.starts_with("data:") || n.starts_with("blob:")))
+            .filter(|n| {
+                !(n.starts_with(origin) || n.starts_with("data:") || n.starts_with("blob:"))
+            })
             .map(str::to_owned)
             .collect()
     }
@@ -338,7 +359,10 @@ impl Browser {
             Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/assets/axe-core/axe.min.js"),
         )
         .expect("tests/assets/axe-core/axe.min.js (vendored axe-core)");
-        self.client.execute(&axe, vec![]).await.expect("load axe-core");
+        self.client
+            .execute(&axe, vec![])
+            .await
+            .expect("load axe-core");
         let result = self
             .client
             .execute_async(

@@ -2,7 +2,7 @@
 #![allow(dead_code)]
 
 pub mod app;
+pub mod browser;
 pub mod child;
 pub mod openai_server;
 pub mod serve_process;
-pub mod browser;

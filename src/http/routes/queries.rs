@@ -40,7 +40,11 @@ pub async fn explain(
 ) -> Result<Response, ServiceError> {
     if params.format.as_deref() == Some("svg") {
         let svg = service.explanation_svg(&match_id).await?;
-        return Ok(([(header::CONTENT_TYPE, "image/svg+xml; charset=utf-8")], svg).into_response());
+        return Ok((
+            [(header::CONTENT_TYPE, "image/svg+xml; charset=utf-8")],
+            svg,
+        )
+            .into_response());
     }
     let stored = service.explanation(&match_id).await?;
     match params.format.as_deref() {

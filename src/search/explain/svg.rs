@@ -119,7 +119,9 @@ impl Explanation {
         };
         let svg = std::panic::catch_unwind(std::panic::AssertUnwindSafe(render)).ok()?;
         // An accessible name for the drawing, as the first child of the root element.
-        let open_end = svg.find("<svg").and_then(|at| svg[at..].find('>').map(|e| at + e + 1))?;
+        let open_end = svg
+            .find("<svg")
+            .and_then(|at| svg[at..].find('>').map(|e| at + e + 1))?;
         let mut out = String::with_capacity(svg.len() + 256);
         out.push_str(&svg[..open_end]);
         out.push_str(&format!(

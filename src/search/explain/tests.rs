@@ -465,11 +465,17 @@ fn dot_is_well_formed_and_escaped() {
         .to_svg(&query, &place, "Why <this> & that")
         .expect("a layout");
     assert!(svg.contains("<svg") && svg.trim_end().ends_with("</svg>"));
-    assert!(svg.contains("<title>Why &lt;this&gt; &amp; that</title>"), "{svg}");
+    assert!(
+        svg.contains("<title>Why &lt;this&gt; &amp; that</title>"),
+        "{svg}"
+    );
     // Labels are escaped by the writer: the quoted sign text appears as entities or as is,
     // never as a raw tag.
     assert!(svg.contains("Diner"), "node labels are drawn: {svg}");
-    assert!(svg.contains("#fde68a"), "matched nodes are filled amber: {svg}");
+    assert!(
+        svg.contains("#fde68a"),
+        "matched nodes are filled amber: {svg}"
+    );
     assert!(svg.contains("above"), "relations are labelled: {svg}");
     assert!(dot.contains(r#"q0 -> p0 [style=dashed, dir=none, constraint=false, label="1.00"];"#));
     assert!(dot.contains(r#"q1 -> p1 [style=dashed"#));
