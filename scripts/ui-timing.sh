@@ -13,5 +13,5 @@ scripts/setup-models.sh
 echo "ui-timing: CPU $(sed -n 's/^model name[[:space:]]*: //p' /proc/cpuinfo | head -n 1), $(nproc) cores"
 for keys in 0 1; do
   T2G_UI_KEYS=$keys cargo test --release --locked --test ui_browser -- --ignored --exact ui_timing --nocapture 2>&1 |
-    grep -E '^ui-timing:|panicked|error' || { echo "ui-timing: the run failed"; exit 1; }
+    grep -E '^ui-timing:|panicked|^error' || { echo "ui-timing: the run failed"; exit 1; }
 done

@@ -406,7 +406,7 @@ async fn with_keys_on_the_page_asks_for_one_and_keeps_it_for_the_session() {
 /// and submitted, and the first candidate is clicked. Each delay is measured inside the
 /// page (`performance.now()`), from navigation start to the controls being usable, from
 /// the click on submit to the first candidate in the DOM, and from the click on a
-/// candidate to its matched nodes drawn. Prints medians and maxima.
+/// candidate to its explanation drawn (`data-state="ready"`). Prints medians and maxima.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "a measurement: scripts/ui-timing.sh runs it in release"]
 async fn ui_timing() {
@@ -526,10 +526,9 @@ async fn ui_timing() {
             .execute_async(
                 "const done = arguments[arguments.length - 1];\
                  const t0 = performance.now();\
-                 const seen = () => document.querySelector('[data-testid=\"explanation\"] [data-testid=\"matched-node\"]')\
-                   || document.querySelector('[data-testid=\"explanation-summary\"]');\
+                 const seen = () => document.querySelector('[data-testid=\"explanation\"][data-state=\"ready\"]');\
                  new MutationObserver((_, o) => { if (seen()) { o.disconnect(); done(performance.now() - t0); } })\
-                   .observe(document.body, { childList: true, subtree: true, characterData: true });\
+                   .observe(document.body, { childList: true, subtree: true, attributes: true });\
                  const c = document.querySelector('[data-testid=\"candidate\"]');\
                  (c.matches('button') ? c : c.querySelector('button') || c).click();",
                 vec![],
