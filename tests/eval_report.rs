@@ -113,3 +113,65 @@ fn an_unknown_alpha_strategy_lists_the_choices() {
         assert!(stderr.contains(choice), "{stderr}");
     }
 }
+
+#[test]
+fn absent_share_adds_the_confidence_block_and_its_figure() {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let json = tmp.path().join("out.json");
+    let report = tmp.path().join("report");
+    let run = t2g_eval(&[
+        "--alpha-strategy",
+        "constant",
+        "--absent-share",
+        "0.5",
+        "--json",
+        json.to_str().expect("utf-8 path"),
+        "--report",
+        report.to_str().expect("utf-8 path"),
+    ]);
+    assert!(
+        run.status.success(),
+        "t2g eval failed: {}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(stdout.contains("| confidence |"), "{stdout}");
+    let out: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).expect("--json file")).expect("JSON");
+    let c = &out["confidence"];
+    assert_eq!(c["queries"], 10);
+    let absent = c["absent"].as_u64().expect("absent count");
+    assert!(
+        (1..10).contains(&absent),
+        "a share of the queries is absent: {c}"
+    );
+    // Absent queries are never right: their places were hidden from them.
+    assert!(
+        c["correct"].as_u64().expect("correct") <= 10 - absent,
+        "{c}"
+    );
+    let methods = c["methods"].as_array().expect("methods");
+    assert_eq!(methods.len(), 3, "the model and two baselines");
+    for m in methods {
+        let ap = m["average_precision"].as_f64().expect("AP");
+        let ece = m["ece"].as_f64().expect("ECE");
+        assert!(
+            (0.0..=1.0).contains(&ap) && (0.0..=1.0).contains(&ece),
+            "{m}"
+        );
+        assert_eq!(m["reliability"].as_array().map(Vec::len), Some(10), "{m}");
+        assert_eq!(
+            m["operating_points"].as_array().map(Vec::len),
+            Some(3),
+            "{m}"
+        );
+    }
+    for f in ["confidence.svg", "confidence.png"] {
+        assert!(report.join(f).is_file(), "{f} written");
+    }
+    let md = std::fs::read_to_string(report.join("report.md")).expect("report.md");
+    assert!(
+        md.contains("not in the map") && md.contains("confidence.svg"),
+        "{md}"
+    );
+}

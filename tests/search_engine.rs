@@ -347,6 +347,7 @@ fn filters_and_geographic_prior() {
         let odd = SearchFilter {
             traversal: Some("odd".into()),
             geo: None,
+            exclude: vec![],
         };
         let (hits, _) = engine.search(&query, 20, mode, &odd).expect("search");
         assert_eq!(hits.len(), 20);
@@ -363,6 +364,7 @@ fn filters_and_geographic_prior() {
                 mode: GeoMode::Restrict,
                 weight: 0.1,
             }),
+            exclude: vec![],
         };
         let (hits, _) = engine.search(&query, 20, mode, &near).expect("search");
         let mut ids: Vec<i64> = hits.iter().map(|h| h.meta.id).collect();
@@ -380,6 +382,7 @@ fn filters_and_geographic_prior() {
             mode: GeoMode::Weight,
             weight: 1.0,
         }),
+        exclude: vec![],
     };
     let (hits, _) = engine
         .search(&query, 400, SearchMode::Exact, &weighted)

@@ -402,6 +402,83 @@ async fn a_request_chooses_its_ranking() {
     app.stop().await;
 }
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn answers_carry_a_calibrated_confidence_and_abstain_below_the_minimum() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let app = imported_app(dir.path()).await;
+    let text = "a red brick church with a white steeple next to a small park";
+    let (status, out) = app
+        .post_json("/queries", &json!({"text": text, "k": 3}))
+        .await;
+    assert_eq!(status, 200, "{out}");
+    let c = out["confidence"].as_f64().expect("a confidence");
+    assert!((0.0..=1.0).contains(&c), "{c}");
+    assert_eq!(out["in_map"], true, "the default minimum is 0: {out}");
+    assert_eq!(out["min_confidence"], 0.0);
+    assert!(out.get("abstention").is_none(), "{out}");
+    // k does not change the confidence: it reads the first ten candidates whatever k is.
+    let (_, wide) = app
+        .post_json("/queries", &json!({"text": text, "k": 10}))
+        .await;
+    assert_eq!(wide["confidence"], out["confidence"]);
+    for i in 0..3 {
+        assert_eq!(
+            wide["candidates"][i]["place_id"],
+            out["candidates"][i]["place_id"]
+        );
+        assert_eq!(
+            wide["candidates"][i]["score"],
+            out["candidates"][i]["score"]
+        );
+    }
+
+    // Above the confidence: "not in the map", with reasons and the candidates still listed.
+    let (status, strict) = app
+        .post_json(
+            "/queries",
+            &json!({"text": text, "k": 3, "min_confidence": 1.0}),
+        )
+        .await;
+    assert_eq!(status, 200, "{strict}");
+    assert_eq!(strict["in_map"], false, "{strict}");
+    let why = strict["abstention"].as_array().expect("reasons");
+    assert!(
+        !why.is_empty()
+            && why
+                .iter()
+                .all(|w| w.as_str().is_some_and(|w| !w.is_empty()))
+    );
+    assert_eq!(strict["candidates"].as_array().map(Vec::len), Some(3));
+
+    for bad in [json!(-0.1), json!(1.5), json!("high")] {
+        let (status, problem) = app
+            .post_json("/queries", &json!({"text": text, "min_confidence": bad}))
+            .await;
+        assert!(status == 422 || status == 400, "{bad}: {status} {problem}");
+        assert!(
+            problem["detail"]
+                .as_str()
+                .unwrap_or_default()
+                .contains("min_confidence"),
+            "{problem}"
+        );
+    }
+    let metrics = app
+        .client
+        .get(app.url("/metrics"))
+        .send()
+        .await
+        .expect("metrics")
+        .text()
+        .await
+        .expect("text");
+    assert!(
+        metrics.contains("t2g_query_confidence"),
+        "the histogram is exported"
+    );
+    app.stop().await;
+}
+
 /// The strongest correspondences of an explanation, as a query candidate lists them.
 fn top_matched(explanation: &Value) -> Vec<Value> {
     let mut best: Vec<&Value> = explanation["correspondences"]

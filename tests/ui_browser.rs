@@ -259,6 +259,16 @@ async fn an_operator_imports_asks_and_sees_why_in_the_browser() {
         "candidates are listed: {ids:?}"
     );
     browser.wait_for("[data-testid=\"map\"]", 1, WAIT).await;
+    let confidence = browser
+        .wait_for("[data-testid=\"confidence\"][data-confidence]", 1, WAIT)
+        .await[0]
+        .text()
+        .await
+        .expect("confidence text");
+    assert!(
+        confidence.contains("Confidence") && confidence.contains('%'),
+        "the answer's confidence is shown: {confidence:?}"
+    );
     browser.screenshot("candidates-1280").await;
     let matched = open_first_explanation(&browser).await;
     assert!(

@@ -10,6 +10,9 @@ use clap::{Args, ValueEnum};
 use crate::config::Config;
 use crate::encode::gat::{EncoderFeatures, GatEncoder, PhraseFeatures};
 use crate::encode::{CachedEncoder, OnnxPhraseEncoder};
+use crate::eval::confidence::{
+    absent_queries, collect_samples, markdown as confidence_markdown, report as confidence_report,
+};
 use crate::eval::dataset::Side;
 use crate::eval::manifest::Manifest;
 use crate::eval::methods::{
@@ -30,6 +33,7 @@ use crate::graph::stats::{GraphStats, stats};
 use crate::graph::tfidf::TfidfOptions;
 use crate::place::PlaceBuilder;
 use crate::search::alpha::AlphaStrategy;
+use crate::search::confidence::ConfidenceModel;
 use crate::search::rerank::RankerModel;
 use crate::search::{Ranking, SearchMode};
 use crate::train::embed_all;
@@ -93,6 +97,17 @@ pub struct EvalArgs {
     /// Write the output as JSON here: rows, checks, timings, graph statistics.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Share of queries made "not in the map" for the confidence figures: every database
+    /// place within the radius is hidden from that query's own search. 0 = no confidence
+    /// block.
+    #[arg(long, default_value_t = 0.0)]
+    absent_share: f64,
+    /// Seed of the absent draw.
+    #[arg(long, default_value_t = 1)]
+    absent_seed: u64,
+    /// The confidence model.
+    #[arg(long, default_value = "models/confidence/confidence.json")]
+    confidence: PathBuf,
     /// Write report.md, results.json and the figures (SVG and PNG) into this directory.
     #[arg(long, value_name = "DIR")]
     report: Option<PathBuf>,
@@ -483,6 +498,31 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
         mode,
     )?;
     let reversed_both_identical = reversed.rankings == served.rankings;
+    let confidence = if args.absent_share > 0.0 {
+        anyhow::ensure!(args.absent_share < 1.0, "--absent-share must be below 1");
+        let model = ConfidenceModel::load(&args.confidence)?;
+        anyhow::ensure!(
+            (model.radius_m - args.radius_m).abs() < 1e-9,
+            "the confidence model {} was fitted at {} m, --radius-m is {}",
+            args.confidence.display(),
+            model.radius_m,
+            args.radius_m
+        );
+        let absent = absent_queries(queries.graphs.len(), args.absent_share, args.absent_seed);
+        let samples = collect_samples(
+            serving,
+            &queries,
+            &gat_q,
+            &truth,
+            &default_strategy,
+            max_k.max(10),
+            mode,
+            &absent,
+        )?;
+        Some(confidence_report(&model, &samples, args.absent_share))
+    } else {
+        None
+    };
     let median = |v: &[f64]| -> f64 {
         let mut v = v.to_vec();
         v.sort_by(f64::total_cmp);
@@ -593,8 +633,12 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
         comparisons,
         coverage: Some(coverage),
         manifest: Some(manifest),
+        confidence,
     };
     print_table(&out);
+    if let Some(c) = &out.confidence {
+        println!("{}", confidence_markdown(c));
+    }
     println!(
         "frame reversal ({}): scores identical = {}",
         out.frame_reversal_method, out.frame_reversal_identical

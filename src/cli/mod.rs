@@ -4,6 +4,7 @@ mod eval;
 mod graph;
 mod serve;
 mod train;
+mod train_confidence;
 mod train_ranker;
 
 use std::path::PathBuf;
@@ -37,6 +38,9 @@ pub enum Command {
     Train(train::TrainArgs),
     /// Train the learned re-ranker's weights on a split, choosing L2 on another.
     TrainRanker(train_ranker::TrainRankerArgs),
+    /// Fit the calibrated confidence of the first candidate on a split, with a share of
+    /// queries made "not in the map".
+    TrainConfidence(train_confidence::TrainConfidenceArgs),
     /// Run the HTTP service.
     Serve(serve::ServeArgs),
     /// Print the OpenAPI document of the HTTP API.
@@ -50,6 +54,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Graph(command) => graph::run(command, &config),
         Command::Train(args) => train::run_train(args, &config),
         Command::TrainRanker(args) => train_ranker::run_train_ranker(args, &config),
+        Command::TrainConfidence(args) => train_confidence::run_train_confidence(args, &config),
         Command::Eval(args) => eval::run_eval(args, &config),
         Command::Serve(args) => serve::run_serve(args, config),
         Command::Openapi => {

@@ -5,6 +5,7 @@
 //! - [`timing`]: per-query latency of building, encoding and searching;
 //! - [`served`]: rankings through the service's ranking engine and shipped configuration.
 
+pub mod confidence;
 pub mod coverage;
 pub mod dataset;
 pub mod manifest;

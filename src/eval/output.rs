@@ -180,6 +180,9 @@ pub struct Output {
     /// Files, models, configuration and build the figures came from.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub manifest: Option<crate::eval::manifest::Manifest>,
+    /// Calibrated confidence with "not in the map" queries (`--absent-share`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub confidence: Option<crate::eval::confidence::ConfidenceReport>,
 }
 
 /// Coverage of the database's and the queries' descriptions, frame graphs and place graphs.

@@ -509,6 +509,116 @@ fn draw_recall_vs_alpha<DB: DrawingBackend>(
     })
 }
 
+pub const CONFIDENCE_SIZE: (u32, u32) = (1300, 600);
+
+/// `DIR/confidence.{svg,png}`: the reliability diagram and the precision–coverage curve of
+/// the confidence and its baselines.
+pub fn confidence_plot(
+    report: &crate::eval::confidence::ConfidenceReport,
+    stem: &Path,
+) -> Result<PlotSummary, PlotError> {
+    struct Draw<'a>(&'a crate::eval::confidence::ConfidenceReport);
+    impl Draw<'_> {
+        fn run<DB: DrawingBackend>(
+            &self,
+            root: &DrawingArea<DB, Shift>,
+        ) -> Result<PlotSummary, String> {
+            draw_confidence(root, self.0).map_err(|e| e.to_string())
+        }
+    }
+    let d = Draw(report);
+    draw_both(stem, CONFIDENCE_SIZE, |r| d.run(r), |r| d.run(r))
+}
+
+fn draw_confidence<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    report: &crate::eval::confidence::ConfidenceReport,
+) -> DrawResult<PlotSummary, DB> {
+    root.fill(&WHITE)?;
+    let (left, right) = root.split_horizontally(CONFIDENCE_SIZE.0 / 2);
+    let mut panels = Vec::new();
+    for (area, title, x_desc, y_desc, reliability) in [
+        (
+            &left,
+            "Reliability (10 equal-mass bins)",
+            "mean predicted probability",
+            "share correct",
+            true,
+        ),
+        (
+            &right,
+            "Precision vs coverage",
+            "coverage of the queries in the map",
+            "precision",
+            false,
+        ),
+    ] {
+        let mut chart = ChartBuilder::on(area)
+            .caption(title, (FONT, 22).into_font())
+            .margin(16)
+            .x_label_area_size(48)
+            .y_label_area_size(56)
+            .build_cartesian_2d(0f64..1f64, 0f64..1.02f64)?;
+        chart
+            .configure_mesh()
+            .x_desc(x_desc)
+            .y_desc(y_desc)
+            .label_style((FONT, 15).into_font())
+            .axis_desc_style((FONT, 16).into_font())
+            .bold_line_style(BLACK.mix(0.12))
+            .light_line_style(WHITE.mix(0.0))
+            .draw()?;
+        if reliability {
+            chart.draw_series(LineSeries::new(
+                vec![(0.0, 0.0), (1.0, 1.0)],
+                BLACK.mix(0.4).stroke_width(1),
+            ))?;
+        }
+        let mut series = Vec::new();
+        for (i, m) in report.methods.iter().enumerate() {
+            let colour = LINE_COLOURS[i % LINE_COLOURS.len()];
+            let points: Vec<(f64, f64)> = if reliability {
+                m.reliability.iter().map(|&(p, a, _)| (p, a)).collect()
+            } else {
+                m.curve.clone()
+            };
+            series.push(SeriesSummary {
+                label: m.name.clone(),
+                points: points.len(),
+            });
+            chart
+                .draw_series(LineSeries::new(points.clone(), colour.stroke_width(3)))?
+                .label(m.name.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 24, y)], colour.stroke_width(3))
+                });
+            if reliability {
+                chart.draw_series(
+                    points
+                        .into_iter()
+                        .map(move |p| Circle::new(p, 4, colour.filled())),
+                )?;
+            }
+        }
+        chart
+            .configure_series_labels()
+            .position(if reliability {
+                SeriesLabelPosition::UpperLeft
+            } else {
+                SeriesLabelPosition::LowerLeft
+            })
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK.mix(0.5))
+            .label_font((FONT, 14).into_font())
+            .draw()?;
+        panels.push(PanelSummary {
+            title: title.to_owned(),
+            series,
+        });
+    }
+    Ok(PlotSummary { panels })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -16,6 +16,7 @@ pub const RESULTS_FILE: &str = "results.json";
 pub const REPORT_FILE: &str = "report.md";
 pub const GRAPH_STATS_STEM: &str = "graph-stats";
 pub const RECALL_STEM: &str = "recall-vs-alpha";
+pub const CONFIDENCE_STEM: &str = "confidence";
 
 #[derive(Debug, Error)]
 pub enum ReportError {
@@ -45,6 +46,8 @@ pub struct ReportFiles {
     pub recall_vs_alpha: [PathBuf; 2],
     pub graph_stats_plot: PlotSummary,
     pub recall_plot: PlotSummary,
+    /// The reliability and precision–coverage figure, with `--absent-share`.
+    pub confidence_plot: Option<PlotSummary>,
 }
 
 /// Creates `dir` (and its parents) when missing and checks that files can be written there, so
@@ -83,6 +86,10 @@ pub fn write_report(out: &Output, dir: &Path) -> Result<ReportFiles, ReportError
     let results_json = write(RESULTS_FILE, &json)?;
     let graph_stats_plot = plots::graph_stats_plot(&out.graph_stats, &dir.join(GRAPH_STATS_STEM))?;
     let recall_plot = plots::recall_vs_alpha_plot(out, &dir.join(RECALL_STEM))?;
+    let confidence_plot = match &out.confidence {
+        Some(c) => Some(plots::confidence_plot(c, &dir.join(CONFIDENCE_STEM))?),
+        None => None,
+    };
     let report_md = write(REPORT_FILE, &render_markdown(out))?;
     let pair = |stem: &str| {
         [
@@ -96,6 +103,7 @@ pub fn write_report(out: &Output, dir: &Path) -> Result<ReportFiles, ReportError
         graph_stats: pair(GRAPH_STATS_STEM),
         recall_vs_alpha: pair(RECALL_STEM),
         graph_stats_plot,
+        confidence_plot,
         recall_plot,
     })
 }
@@ -196,6 +204,15 @@ pub fn render_markdown(out: &Output) -> String {
         if kind == RowKind::AlphaGrid {
             let _ = writeln!(md, "![Recall@K vs α]({RECALL_STEM}.svg)\n");
         }
+    }
+
+    if let Some(c) = &out.confidence {
+        let _ = writeln!(md, "## Confidence and \"not in the map\"\n");
+        md.push_str(&crate::eval::confidence::markdown(c));
+        let _ = writeln!(
+            md,
+            "\n![Reliability and precision–coverage]({CONFIDENCE_STEM}.svg)\n"
+        );
     }
 
     if let Some(s) = &out.served {
@@ -528,6 +545,7 @@ mod tests {
                 &serde_json::json!({}),
                 BTreeMap::new(),
             )),
+            confidence: None,
         }
     }
 

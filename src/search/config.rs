@@ -50,6 +50,12 @@ pub struct SearchConfig {
     pub exact_below: usize,
     /// Largest `k` a request may ask for.
     pub max_k: usize,
+    /// An answer's `confidence` is the probability that its first candidate lies this
+    /// close (m) to where the query was taken; the confidence model must be fitted at it.
+    pub confidence_radius_m: f64,
+    /// Answers below this confidence say `"in_map": false` (a request may set its own
+    /// `min_confidence`); 0 = never.
+    pub min_confidence: f64,
     pub hnsw: HnswConfig,
     /// How α is chosen.
     pub alpha: AlphaConfig,
@@ -112,6 +118,8 @@ impl Default for SearchConfig {
             candidates: 0,
             exact_below: 4096,
             max_k: 100,
+            confidence_radius_m: 25.0,
+            min_confidence: 0.0,
             hnsw: HnswConfig::default(),
             alpha: AlphaConfig::default(),
             rerank: RerankConfig::default(),
@@ -135,6 +143,18 @@ impl SearchConfig {
         }
         if self.max_k == 0 {
             return Err("search.max_k must be positive".into());
+        }
+        if !(self.confidence_radius_m.is_finite() && self.confidence_radius_m > 0.0) {
+            return Err(format!(
+                "search.confidence_radius_m must be positive, got {}",
+                self.confidence_radius_m
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.min_confidence) {
+            return Err(format!(
+                "search.min_confidence must be within [0, 1], got {}",
+                self.min_confidence
+            ));
         }
         let r = self.rerank.neighbour_radius_m;
         if !(r.is_finite() && r >= 0.0) {

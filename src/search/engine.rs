@@ -143,6 +143,9 @@ impl EngineQuery {
 pub struct SearchFilter {
     pub traversal: Option<String>,
     pub geo: Option<GeoPrior>,
+    /// Places this search does not see, sorted (`t2g eval`'s "not in the map" queries hide
+    /// their own places from their own search only).
+    pub exclude: Vec<i64>,
 }
 
 /// One ranked place.
@@ -575,6 +578,9 @@ impl Engine {
             return None;
         }
         let meta = &self.metas[slot];
+        if !filter.exclude.is_empty() && filter.exclude.binary_search(&meta.id).is_ok() {
+            return None;
+        }
         if let Some(t) = &filter.traversal
             && &meta.traversal != t
         {

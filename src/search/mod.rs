@@ -8,6 +8,7 @@
 //! - [`geo`]: the optional geographic prior.
 
 pub mod alpha;
+pub mod confidence;
 pub mod config;
 pub mod dense;
 pub mod engine;

@@ -453,17 +453,22 @@ impl Engine {
         }
     }
 
-    /// The re-ranking features of the place with `id` (`None` if it is not indexed).
+    /// The re-ranking features of the place with `id` (`None` if it is not indexed). The
+    /// places in `exclude` (sorted) are nobody's neighbours, as the search did not see them.
     pub fn features(
         &self,
         query: &EngineQuery,
         prepared: &RerankQuery,
         id: i64,
+        exclude: &[i64],
     ) -> Option<FeatureVector> {
         let slot = *self.by_id.get(&id)?;
         let (views, adjacent, best) = prepared.views.evidence(&self.views, slot);
         let char_views = prepared.char_views.aligned(&self.rerank.char_views, slot);
-        let location = |s: usize| self.live[s].then(|| self.metas[s].location);
+        let location = |s: usize| {
+            (self.live[s] && exclude.binary_search(&self.metas[s].id).is_err())
+                .then(|| self.metas[s].location)
+        };
         let neighbours = self
             .grid
             .within(self.metas[slot].location, slot, location)
@@ -504,6 +509,7 @@ impl Engine {
         hits: Vec<Hit>,
         model: &RankerModel,
         k: usize,
+        exclude: &[i64],
     ) -> Vec<Hit> {
         let prepared = self.rerank_query(query);
         let shape = Shape::of(prepared.frames);
@@ -511,7 +517,7 @@ impl Engine {
             .into_iter()
             .enumerate()
             .filter_map(|(order, mut hit)| {
-                let features = self.features(query, &prepared, hit.meta.id)?;
+                let features = self.features(query, &prepared, hit.meta.id, exclude)?;
                 let rank = model.score(shape, &features);
                 hit.score = rank.final_score + hit.geo.as_ref().map_or(0.0, |g| g.part);
                 hit.rank = Some(rank);
@@ -562,7 +568,7 @@ impl Engine {
                 let (hits, stats) = self.search(query, breadth.max(k), mode, filter)?;
                 let first_stage_ms = elapsed(started);
                 let started = std::time::Instant::now();
-                let hits = self.rerank(query, hits, model, k);
+                let hits = self.rerank(query, hits, model, k, &filter.exclude);
                 Ok(Ranked {
                     hits,
                     stats,

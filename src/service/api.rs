@@ -149,6 +149,10 @@ pub struct QueryIn {
     pub geo: Option<GeoPrior>,
     #[serde(default)]
     pub traversal: Option<String>,
+    /// Below this confidence the answer says `"in_map": false` (candidates still listed);
+    /// default `search.min_confidence`, 0 = never.
+    #[serde(default)]
+    pub min_confidence: Option<f64>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
@@ -204,6 +208,20 @@ pub struct Timings {
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 pub struct QueryOut {
     pub query_id: String,
+    /// The calibrated probability that the first candidate lies within
+    /// `search.confidence_radius_m` of where the query was taken (absent without a
+    /// confidence model).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub confidence: Option<f64>,
+    /// `false` when `confidence` is below `min_confidence`: the place is likely not in the
+    /// map (the candidates are still listed, for inspection).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub in_map: Option<bool>,
+    /// The threshold applied.
+    pub min_confidence: f64,
+    /// Why the confidence is low, when `in_map` is false.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub abstention: Option<Vec<String>>,
     pub candidates: Vec<CandidateOut>,
     #[schema(value_type = Object)]
     pub query_graph: SceneGraph,

@@ -108,6 +108,9 @@ pub struct ModelsConfig {
     pub gat_dir: PathBuf,
     /// The learned re-ranker (`ranker.json`, from `t2g train-ranker`).
     pub ranker_dir: PathBuf,
+    /// The calibrated confidence (`confidence.json`, from `t2g train-confidence`); answers
+    /// carry no `confidence` when it holds none.
+    pub confidence_dir: PathBuf,
     /// Phrases kept in memory (each 384 floats); all are also kept in SQLite.
     pub phrase_cache_capacity: usize,
     /// Phrases whose GAT first-layer row is kept in memory (each 1032 floats, ~4 KB): most of
@@ -124,6 +127,7 @@ impl Default for ModelsConfig {
             encoder_sessions: 0,
             gat_dir: PathBuf::from("models/gat"),
             ranker_dir: PathBuf::from("models/ranker"),
+            confidence_dir: PathBuf::from("models/confidence"),
             phrase_cache_capacity: 200_000,
             gat_row_cache_capacity: 20_000,
         }

@@ -16,6 +16,7 @@ use crate::encode::gat::{
 };
 use crate::encode::{CachedEncoder, EncodeError, OnnxOptions, OnnxPhraseEncoder, PhraseEncoder};
 use crate::graph::SceneGraph;
+use crate::search::confidence::ConfidenceModel;
 use crate::search::rerank::RankerModel;
 use crate::search::{Ranking, SearchConfig};
 use crate::service::config::ModelsConfig;
@@ -116,6 +117,34 @@ fn load_ranker(
     Ok(Some(model))
 }
 
+/// The confidence model of `models.confidence_dir`, if there is one; it must be fitted at
+/// `search.confidence_radius_m`, and `search.min_confidence` needs it.
+fn load_confidence(
+    config: &ModelsConfig,
+    search: &SearchConfig,
+) -> anyhow::Result<Option<ConfidenceModel>> {
+    let path = config.confidence_dir.join("confidence.json");
+    if !path.exists() {
+        anyhow::ensure!(
+            search.min_confidence == 0.0,
+            "search.min_confidence = {} needs the confidence model {} (t2g train-confidence)",
+            search.min_confidence,
+            path.display()
+        );
+        tracing::warn!(path = %path.display(), "no confidence model: answers carry no confidence");
+        return Ok(None);
+    }
+    let model = ConfidenceModel::load(&path)?;
+    anyhow::ensure!(
+        (model.radius_m - search.confidence_radius_m).abs() < 1e-9,
+        "{} was fitted at {} m, but search.confidence_radius_m = {}",
+        path.display(),
+        model.radius_m,
+        search.confidence_radius_m
+    );
+    Ok(Some(model))
+}
+
 pub struct Models {
     pub features: Features,
     pub gat: GatEncoder,
@@ -128,6 +157,8 @@ pub struct Models {
     /// The learned re-ranker (`None` when `models.ranker_dir` holds none and the configured
     /// ranking does not need it).
     pub ranker: Option<RankerModel>,
+    /// The calibrated confidence of an answer's first candidate.
+    pub confidence: Option<ConfidenceModel>,
 }
 
 impl Models {
@@ -139,6 +170,7 @@ impl Models {
         handle: Handle,
     ) -> anyhow::Result<Self> {
         let ranker = load_ranker(config, search)?;
+        let confidence = load_confidence(config, search)?;
         let sessions = match config.encoder_sessions {
             0 => std::thread::available_parallelism().map_or(2, |n| n.get()),
             n => n,
@@ -175,6 +207,7 @@ impl Models {
             first_layer: FirstLayerCache::new(config.gat_row_cache_capacity),
             model_id,
             ranker,
+            confidence,
         })
     }
 

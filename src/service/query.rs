@@ -14,6 +14,7 @@ use super::matches::RecentQuery;
 use crate::graph::SceneGraph;
 use crate::graph::stats::stats;
 use crate::search::alpha::AlphaStrategy;
+use crate::search::confidence::{ConfidenceFeatures, features, low_confidence_reasons};
 use crate::search::{EngineQuery, Hit, Ranking, SearchFilter, SearchMode};
 
 /// Candidates returned when a query names no `k`.
@@ -21,6 +22,8 @@ pub const DEFAULT_K: usize = 10;
 
 struct Scored {
     hits: Vec<Hit>,
+    /// The calibrated confidence of the first hit, with the evidence it was read from.
+    confidence: Option<(f64, ConfidenceFeatures)>,
     mode: &'static str,
     scored: usize,
     encode_ms: f64,
@@ -60,6 +63,20 @@ impl Service {
             )));
         }
         let strategy = self.alpha_strategy(&input)?;
+        let min_confidence = input
+            .min_confidence
+            .unwrap_or(self.config.search.min_confidence);
+        if !(0.0..=1.0).contains(&min_confidence) {
+            return Err(ServiceError::Invalid(format!(
+                "min_confidence: must be within [0, 1], got {min_confidence}"
+            )));
+        }
+        if min_confidence > 0.0 && self.loaded()?.models.confidence.is_none() {
+            return Err(ServiceError::Invalid(format!(
+                "min_confidence: needs a confidence model in {} (models.confidence_dir); this service has none",
+                self.config.models.confidence_dir.display()
+            )));
+        }
         if let Some(geo) = &input.geo {
             geo.validate().map_err(ServiceError::Invalid)?;
         }
@@ -111,6 +128,7 @@ impl Service {
         let filter = SearchFilter {
             traversal: input.traversal.clone(),
             geo: input.geo.clone(),
+            exclude: Vec::new(),
         };
         let query = Arc::new(RecentQuery {
             // Time-ordered, as match ids (see `rank_matches`): the key of `queries` and of
@@ -164,8 +182,32 @@ impl Service {
             .record(timings.search_ms / 1e3);
         metrics::histogram!("t2g_query_stage_seconds", "stage" => "explain")
             .record(timings.explain_ms / 1e3);
+        let (confidence, in_map, abstention) = match scored.confidence {
+            Some((c, f)) => {
+                metrics::histogram!("t2g_query_confidence").record(c);
+                let in_map = c >= min_confidence;
+                let why = (!in_map).then(|| {
+                    // Share of the query's objects the first candidate matched.
+                    let coverage = candidates.first().map(|c| {
+                        let matched: std::collections::HashSet<&str> = c
+                            .matched_nodes
+                            .iter()
+                            .map(|m| m.query_node.as_str())
+                            .collect();
+                        matched.len() as f64 / query_graph.nodes.len().max(1) as f64
+                    });
+                    low_confidence_reasons(&f, coverage)
+                });
+                (Some(c), Some(in_map), why)
+            }
+            None => (None, None, None),
+        };
         Ok(QueryOut {
             query_id,
+            confidence,
+            in_map,
+            min_confidence,
+            abstention,
             candidates,
             query_graph,
             alpha: choice,
@@ -204,19 +246,36 @@ impl Service {
             .engine
             .read()
             .map_err(|_| ServiceError::Internal("index lock poisoned".into()))?;
-        let ranked = engine.rank(
+        // The confidence reads the first CONFIDENCE_TOP candidates, whatever k asks for.
+        let confidence_model = loaded.models.confidence.as_ref();
+        let depth = if confidence_model.is_some() {
+            k.max(crate::search::confidence::TOP)
+        } else {
+            k
+        };
+        let mut ranked = engine.rank(
             &query,
-            k,
+            depth,
             mode,
             filter,
             ranking,
             loaded.models.ranker.as_ref(),
             self.config.search.rerank.candidates,
         )?;
+        let confidence = confidence_model.map(|model| {
+            let f = features(
+                &ranked.hits,
+                views.len().max(1),
+                self.config.search.confidence_radius_m,
+            );
+            (model.confidence(&f), f)
+        });
+        ranked.hits.truncate(k);
         metrics::histogram!("t2g_query_stage_seconds", "stage" => "rerank")
             .record(ranked.rerank_ms / 1e3);
         Ok(Scored {
             hits: ranked.hits,
+            confidence,
             mode: ranked.stats.mode,
             scored: ranked.stats.scored,
             encode_ms,

@@ -6,6 +6,7 @@
 //! checkpoint kept.
 
 mod batches;
+pub mod confidence;
 mod corpus;
 pub mod ranker;
 mod validation;

@@ -70,7 +70,7 @@ pub fn collect(
             positive: Vec::with_capacity(hits.len()),
         };
         for hit in &hits {
-            if let Some(f) = engine.features(&query, &prepared, hit.meta.id) {
+            if let Some(f) = engine.features(&query, &prepared, hit.meta.id, &[]) {
                 c.features.push(f);
                 c.positive.push(positives.contains(&(hit.meta.id as usize)));
             }

@@ -32,6 +32,7 @@ pub fn test_config(data_dir: &Path) -> Config {
     config.models.encoder_dir = project_path("models/encoder");
     config.models.gat_dir = project_path("models/gat");
     config.models.ranker_dir = project_path("models/ranker");
+    config.models.confidence_dir = project_path("models/confidence");
     config.models.encoder_threads = 1;
     config.retention.prune_interval_s = 3600;
     // Shedding queries that waited past `server.max_queue_wait_ms` depends on the machine's

@@ -464,6 +464,12 @@
       if (!Number.isInteger(k) || k < 1 || k > c.max_k) throw new FieldError(`k must be a whole number from 1 to ${c.max_k}.`, 'query-k');
       body.k = k;
     }
+    const minText = fieldValue('query-min-confidence');
+    if (minText !== '') {
+      const m = Number(minText);
+      if (!(m >= 0 && m <= 1)) throw new FieldError('The minimum confidence must be a number from 0 to 1.', 'query-min-confidence');
+      body.min_confidence = m;
+    }
     if ($('query-ranking').value) body.ranking = $('query-ranking').value;
     if ($('query-alpha').value) body.alpha_strategy = $('query-alpha').value;
     const geo = readGeo(['geo-lat', 'geo-lon', 'geo-radius']);
@@ -658,6 +664,37 @@
     return h('li', {}, button);
   }
 
+  /**
+   * The answer's calibrated confidence: the probability that the first candidate lies
+   * within the server's radius of the truth, and the "not in the map" verdict with its
+   * reasons when it is below the minimum.
+   */
+  function renderConfidence(response) {
+    const box = $('results-confidence');
+    if (!isNum(response.confidence)) {
+      box.hidden = true;
+      box.replaceChildren();
+      return;
+    }
+    const pct = `${Math.round(100 * response.confidence)} %`;
+    box.hidden = false;
+    box.dataset.inMap = String(response.in_map !== false);
+    box.dataset.confidence = String(response.confidence);
+    box.classList.toggle('not-in-map', response.in_map === false);
+    if (response.in_map === false) {
+      const why = (response.abstention || []).join('; ');
+      box.replaceChildren(
+        h('strong', { text: 'Probably not in the map. ' }),
+        document.createTextNode(`Confidence ${pct} is below the minimum of ${Math.round(100 * response.min_confidence)} %${why ? `: ${why}` : ''}. The candidates are listed for inspection.`),
+      );
+    } else {
+      box.replaceChildren(
+        h('strong', { text: `Confidence ${pct}` }),
+        document.createTextNode(' that the first place is where this was seen.'),
+      );
+    }
+  }
+
   function renderResults(request, response) {
     const items = (response.candidates || []).map((c, i) => ({ c, parts: scoreParts(c), rank: i + 1 }));
     state.query = { request, response, items, focus: null, contexts: new Map() };
@@ -673,6 +710,7 @@
       isNum(t.total_ms) ? `${Math.round(t.total_ms)} ms` : '',
     ].filter(Boolean);
     $('results-summary').textContent = bits.join(' · ');
+    renderConfidence(response);
 
     renderLegend(items);
     const domain = barDomain(items);
