@@ -406,6 +406,47 @@ async fn with_keys_on_the_page_asks_for_one_and_keeps_it_for_the_session() {
         "the explanation JSON, fetched with the key"
     );
     browser.screenshot("explanation-keys-1280").await;
+
+    // A long import is cancelled from the page: 400 places (the fixture's, under new keys)
+    // take seconds to embed, the click takes milliseconds.
+    let long = tempfile::NamedTempFile::with_suffix(".jsonl").expect("temp file");
+    let lines: Vec<Value> = std::fs::read_to_string(fixture())
+        .expect("fixture")
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("json"))
+        .collect();
+    let mut body = String::new();
+    for i in 0..400 {
+        let mut place = lines[i % lines.len()].clone();
+        place["traversal"] = Value::from("cancel-me");
+        place["place"] = Value::from(format!("long-{i}"));
+        body.push_str(&place.to_string());
+        body.push('\n');
+    }
+    std::fs::write(long.path(), body).expect("write");
+    let input = browser
+        .wait_for("[data-testid=\"import-file\"]", 1, WAIT)
+        .await;
+    input[0]
+        .send_keys(&long.path().display().to_string())
+        .await
+        .expect("choose the file");
+    click(&browser, "[data-testid=\"import-start\"]").await;
+    browser
+        .wait_until(
+            "the import to run",
+            "['queued', 'running'].includes(document.querySelector('[data-testid=\"import-progress\"]')?.dataset.status)",
+            WAIT,
+        )
+        .await;
+    click(&browser, "[data-testid=\"import-cancel\"]").await;
+    browser
+        .wait_until(
+            "the import to be cancelled",
+            "document.querySelector('[data-testid=\"import-progress\"]')?.dataset.status === 'cancelled'",
+            WAIT,
+        )
+        .await;
     assert_clean(&browser, &server.base, "with keys on").await;
     browser.close().await;
 }
