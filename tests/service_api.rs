@@ -280,34 +280,18 @@ async fn import_query_explain_and_reimport() {
         )),
         "{summary}"
     );
-    let dot = app
-        .client
-        .get(app.url(&format!("/explain/{match_id}?format=dot")))
-        .send()
-        .await
-        .expect("dot");
-    assert_eq!(dot.status(), 200);
+    let (status, content_type, dot) =
+        get_text(&app, &format!("/explain/{match_id}?format=dot")).await;
+    assert_eq!(status, 200);
     assert!(
-        dot.headers()["content-type"]
-            .to_str()
-            .unwrap()
-            .starts_with("text/vnd.graphviz")
+        content_type.starts_with("text/vnd.graphviz"),
+        "{content_type}"
     );
-    assert!(dot.text().await.expect("text").contains("digraph"));
-    let svg = app
-        .client
-        .get(app.url(&format!("/explain/{match_id}?format=svg")))
-        .send()
-        .await
-        .expect("svg");
-    assert_eq!(svg.status(), 200);
-    assert!(
-        svg.headers()["content-type"]
-            .to_str()
-            .unwrap()
-            .starts_with("image/svg+xml")
-    );
-    let svg = svg.text().await.expect("text");
+    assert!(dot.contains("digraph"));
+    let (status, content_type, svg) =
+        get_text(&app, &format!("/explain/{match_id}?format=svg")).await;
+    assert_eq!(status, 200);
+    assert!(content_type.starts_with("image/svg+xml"), "{content_type}");
     assert!(
         svg.contains("<svg") && svg.trim_end().ends_with("</svg>"),
         "{svg}"
@@ -316,13 +300,8 @@ async fn import_query_explain_and_reimport() {
         svg.contains("<title>Why place "),
         "the drawing has a title: {svg}"
     );
-    let bad = app
-        .client
-        .get(app.url(&format!("/explain/{match_id}?format=png")))
-        .send()
-        .await
-        .expect("png");
-    assert_eq!(bad.status(), 422);
+    let (status, _, _) = get_text(&app, &format!("/explain/{match_id}?format=png")).await;
+    assert_eq!(status, 422);
 
     // Re-importing the same traversal changes nothing and duplicates nothing.
     let job = app.import(&fixture("traversal-small.jsonl"), None).await;
@@ -477,6 +456,19 @@ async fn answers_carry_a_calibrated_confidence_and_abstain_below_the_minimum() {
         "the histogram is exported"
     );
     app.stop().await;
+}
+
+/// `GET path` as (status, content type, body text).
+async fn get_text(app: &TestApp, path: &str) -> (u16, String, String) {
+    let r = app.client.get(app.url(path)).send().await.expect("GET");
+    let status = r.status().as_u16();
+    let content_type = r
+        .headers()
+        .get("content-type")
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or_default()
+        .to_owned();
+    (status, content_type, r.text().await.expect("body"))
 }
 
 /// The strongest correspondences of an explanation, as a query candidate lists them.

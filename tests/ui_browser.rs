@@ -55,6 +55,19 @@ async fn reveal(browser: &Browser, tab: &str, css: &str) {
 }
 
 /// Imports the fixture through the page and waits for its job to succeed.
+/// Waits for the page's import job to reach `status` (its `data-status`).
+async fn wait_import(browser: &Browser, status: &str) {
+    browser
+        .wait_until(
+            &format!("the import to be {status}"),
+            &format!(
+                "document.querySelector('[data-testid=\"import-progress\"]')?.dataset.status === '{status}'"
+            ),
+            WAIT,
+        )
+        .await;
+}
+
 async fn import_through_the_page(browser: &Browser) {
     reveal(browser, "import", "[data-testid=\"import-file\"]").await;
     let input = browser
@@ -65,21 +78,12 @@ async fn import_through_the_page(browser: &Browser) {
         .await
         .expect("choose the file");
     click(browser, "[data-testid=\"import-start\"]").await;
-    browser
-        .wait_until(
-            "the import to succeed",
-            "document.querySelector('[data-testid=\"import-progress\"]')?.dataset.status === 'succeeded'",
-            WAIT,
-        )
-        .await;
+    wait_import(browser, "succeeded").await;
     let progress = browser
-        .wait_for("[data-testid=\"import-progress\"]", 1, WAIT)
-        .await[0]
-        .text()
-        .await
-        .expect("progress text");
+        .text("[data-testid=\"import-progress\"]", WAIT)
+        .await;
     assert!(
-        progress.contains("10") && progress.contains("10 / 10") || progress.contains("10/10"),
+        progress.contains("10 / 10"),
         "the progress says 10 of 10 places: {progress:?}"
     );
 }
@@ -143,11 +147,8 @@ async fn open_first_explanation(browser: &Browser) -> usize {
         .wait_for("[data-testid=\"matched-node\"]", 2, WAIT)
         .await;
     let summary = browser
-        .wait_for("[data-testid=\"explanation-summary\"]", 1, WAIT)
-        .await[0]
-        .text()
-        .await
-        .expect("summary");
+        .text("[data-testid=\"explanation-summary\"]", WAIT)
+        .await;
     assert!(
         summary.starts_with("Matched"),
         "the summary sentence is shown: {summary:?}"
@@ -260,11 +261,8 @@ async fn an_operator_imports_asks_and_sees_why_in_the_browser() {
     );
     browser.wait_for("[data-testid=\"map\"]", 1, WAIT).await;
     let confidence = browser
-        .wait_for("[data-testid=\"confidence\"][data-confidence]", 1, WAIT)
-        .await[0]
-        .text()
-        .await
-        .expect("confidence text");
+        .text("[data-testid=\"confidence\"][data-confidence]", WAIT)
+        .await;
     assert!(
         confidence.contains("Confidence") && confidence.contains('%'),
         "the answer's confidence is shown: {confidence:?}"
@@ -440,13 +438,7 @@ async fn with_keys_on_the_page_asks_for_one_and_keeps_it_for_the_session() {
         )
         .await;
     click(&browser, "[data-testid=\"import-cancel\"]").await;
-    browser
-        .wait_until(
-            "the import to be cancelled",
-            "document.querySelector('[data-testid=\"import-progress\"]')?.dataset.status === 'cancelled'",
-            WAIT,
-        )
-        .await;
+    wait_import(&browser, "cancelled").await;
     assert_clean(&browser, &server.base, "with keys on").await;
     browser.close().await;
 }

@@ -85,15 +85,8 @@ pub struct EvalArgs {
     /// The other rows always score every place.
     #[arg(long)]
     exhaustive: bool,
-    /// GAT checkpoint directory.
-    #[arg(long, default_value = "models/gat")]
-    model: PathBuf,
-    /// The learned re-ranker's model.
-    #[arg(long, default_value = "models/ranker/ranker.json")]
-    ranker: PathBuf,
-    /// Phrase-encoder model directory.
-    #[arg(long, default_value = crate::encode::DEFAULT_MODELS_DIR)]
-    encoder_dir: PathBuf,
+    #[command(flatten)]
+    models: super::ModelPaths,
     /// Write the output as JSON here: rows, checks, timings, graph statistics.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -179,7 +172,7 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
     let sp = sp_kernel(&database, &queries, config.kernel.labelled);
     add(baseline, "sp-kernel", "constant 0.0", None, &sp);
 
-    let encoder = OnnxPhraseEncoder::load(&args.encoder_dir, None, 2)?;
+    let encoder = OnnxPhraseEncoder::load(&args.models.encoder_dir, None, 2)?;
     let encoder_model = encoder.model_path().to_path_buf();
     let features = EncoderFeatures(CachedEncoder::new(encoder, 1_000_000));
     let mean_db = mean_phrase_embeddings(&database.graphs, &features)?;
@@ -192,8 +185,8 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
         &embedding_scores(&mean_db, &mean_q),
     );
 
-    let model = GatEncoder::load_for(&args.model, &features)
-        .with_context(|| format!("GAT checkpoint {}", args.model.display()))?;
+    let model = GatEncoder::load_for(&args.models.gat, &features)
+        .with_context(|| format!("GAT checkpoint {}", args.models.gat.display()))?;
     let gat_db = embed_all(&model, &database.graphs, &features)?;
     let gat_q = embed_all(&model, &queries.graphs, &features)?;
     let gat = embedding_scores(&gat_db, &gat_q);
@@ -282,11 +275,11 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
     // As served: the ranking engine with the shipped search configuration, and the learned
     // re-ranker unless `search.rerank.ranking` says otherwise. "default" is what `t2g serve`
     // returns, in the configured mode (fast unless --exhaustive).
-    let ranker = RankerModel::load(&args.ranker)?;
+    let ranker = RankerModel::load(&args.models.ranker)?;
     anyhow::ensure!(
         ranker.neighbour_radius_m == config.search.rerank.neighbour_radius_m,
         "the ranker {} was trained with neighbour_radius_m = {}, search.rerank.neighbour_radius_m is {}",
-        args.ranker.display(),
+        args.models.ranker.display(),
         ranker.neighbour_radius_m,
         config.search.rerank.neighbour_radius_m
     );
@@ -534,7 +527,7 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
             SearchMode::Exact => "exact".into(),
         },
         ranking: serving.ranking.as_str().into(),
-        ranker: Some(args.ranker.display().to_string()),
+        ranker: Some(args.models.ranker.display().to_string()),
         lexical_weight: config.search.lexical_weight,
         view_weight: config.search.view_weight,
         reversed_both_sides_identical: Some(reversed_both_identical),
@@ -590,13 +583,13 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
         &[
             ("database", args.database.as_path()),
             ("queries", args.queries.as_path()),
-            ("gat_weights", &args.model.join("model.safetensors")),
-            ("gat_config", &args.model.join("config.json")),
-            ("ranker", args.ranker.as_path()),
+            ("gat_weights", &args.models.gat.join("model.safetensors")),
+            ("gat_config", &args.models.gat.join("config.json")),
+            ("ranker", args.models.ranker.as_path()),
             ("encoder_model", encoder_model.as_path()),
             (
                 "encoder_tokenizer",
-                &args.encoder_dir.join("tokenizer.json"),
+                &args.models.encoder_dir.join("tokenizer.json"),
             ),
         ],
         config,

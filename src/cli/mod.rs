@@ -47,6 +47,20 @@ pub enum Command {
     Openapi,
 }
 
+/// The trained models a command reads (`t2g eval`, `t2g train-confidence`).
+#[derive(Debug, clap::Args)]
+pub struct ModelPaths {
+    /// GAT checkpoint directory.
+    #[arg(long = "model", default_value = "models/gat")]
+    pub gat: PathBuf,
+    /// The learned re-ranker's model.
+    #[arg(long, default_value = "models/ranker/ranker.json")]
+    pub ranker: PathBuf,
+    /// Phrase-encoder model directory.
+    #[arg(long, default_value = crate::encode::DEFAULT_MODELS_DIR)]
+    pub encoder_dir: PathBuf,
+}
+
 /// Run one command; the error is meant to be printed as a single line.
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     let config = Config::load(cli.config.as_deref())?;

@@ -44,12 +44,8 @@ pub struct TrainConfidenceArgs {
     /// Candidates ranked per query (the spread and consensus read the first 10).
     #[arg(long, default_value_t = 10)]
     k: usize,
-    #[arg(long, default_value = "models/gat")]
-    model: PathBuf,
-    #[arg(long, default_value = "models/ranker/ranker.json")]
-    ranker: PathBuf,
-    #[arg(long, default_value = crate::encode::DEFAULT_MODELS_DIR)]
-    encoder_dir: PathBuf,
+    #[command(flatten)]
+    models: super::ModelPaths,
     /// Also write every sample (features, correct, absent, shape) here as JSONL, for
     /// studying the features.
     #[arg(long)]
@@ -67,11 +63,11 @@ pub fn run_train_confidence(args: TrainConfidenceArgs, config: &Config) -> anyho
     anyhow::ensure!(args.k >= 2, "--k must be at least 2");
     let radius_m = config.search.confidence_radius_m;
     let builder = PlaceBuilder::from_config(&config.graph)?;
-    let encoder = OnnxPhraseEncoder::load(&args.encoder_dir, None, 2)?;
+    let encoder = OnnxPhraseEncoder::load(&args.models.encoder_dir, None, 2)?;
     let features = EncoderFeatures(CachedEncoder::new(encoder, 1_000_000));
-    let gat = GatEncoder::load_for(&args.model, &features)
-        .with_context(|| format!("GAT checkpoint {}", args.model.display()))?;
-    let ranker = RankerModel::load(&args.ranker)?;
+    let gat = GatEncoder::load_for(&args.models.gat, &features)
+        .with_context(|| format!("GAT checkpoint {}", args.models.gat.display()))?;
+    let ranker = RankerModel::load(&args.models.ranker)?;
     let db = Side::load(&args.database, &builder)
         .with_context(|| format!("database {}", args.database.display()))?;
     let engine = build_engine(config, &db, &embed_all(&gat, &db.graphs, &features)?)?;

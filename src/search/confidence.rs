@@ -13,7 +13,6 @@
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
-use thiserror::Error;
 
 use super::engine::Hit;
 use crate::geo::haversine_m;
@@ -135,13 +134,8 @@ impl Logistic {
     }
 }
 
-#[derive(Debug, Error)]
-pub enum ConfidenceError {
-    #[error("confidence model {path}: {detail}")]
-    Read { path: String, detail: String },
-    #[error("confidence model {path} is invalid: {detail}")]
-    Invalid { path: String, detail: String },
-}
+/// A confidence model file that cannot be read or is invalid.
+pub type ConfidenceError = super::model_file::ModelFileError;
 
 /// `models/confidence/confidence.json`: the model, what it was fitted on, and the same
 /// calibration of the two baselines it is compared against (the raw first score, the margin
@@ -162,21 +156,7 @@ pub struct ConfidenceModel {
 
 impl ConfidenceModel {
     pub fn load(path: &Path) -> Result<Self, ConfidenceError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfidenceError::Read {
-            path: path.display().to_string(),
-            detail: e.to_string(),
-        })?;
-        let model: Self = serde_json::from_str(&text).map_err(|e| ConfidenceError::Invalid {
-            path: path.display().to_string(),
-            detail: e.to_string(),
-        })?;
-        model
-            .validate()
-            .map_err(|detail| ConfidenceError::Invalid {
-                path: path.display().to_string(),
-                detail,
-            })?;
-        Ok(model)
+        super::model_file::load(path, "confidence model", Self::validate)
     }
 
     pub fn validate(&self) -> Result<(), String> {

@@ -16,6 +16,7 @@ pub mod explain;
 pub mod geo;
 pub mod groups;
 pub mod lexical;
+pub mod model_file;
 pub mod neighbours;
 pub mod rerank;
 pub mod sketch;

@@ -28,7 +28,6 @@
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
-use thiserror::Error;
 
 use super::config::{Ranking, SearchMode};
 use super::engine::{Engine, EngineError, EngineQuery, Hit, SearchFilter, SearchStats};
@@ -83,13 +82,8 @@ impl Shape {
     }
 }
 
-#[derive(Debug, Error)]
-pub enum RankerError {
-    #[error("cannot read the ranker model {path}: {detail}")]
-    Read { path: String, detail: String },
-    #[error("the ranker model {path} is invalid: {detail}")]
-    Invalid { path: String, detail: String },
-}
+/// A ranker model file that cannot be read or is invalid.
+pub type RankerError = super::model_file::ModelFileError;
 
 /// One shape's weights.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -126,19 +120,7 @@ pub const FORMAT: u32 = 1;
 
 impl RankerModel {
     pub fn load(path: &Path) -> Result<Self, RankerError> {
-        let text = std::fs::read_to_string(path).map_err(|e| RankerError::Read {
-            path: path.display().to_string(),
-            detail: e.to_string(),
-        })?;
-        let model: Self = serde_json::from_str(&text).map_err(|e| RankerError::Invalid {
-            path: path.display().to_string(),
-            detail: e.to_string(),
-        })?;
-        model.validate().map_err(|detail| RankerError::Invalid {
-            path: path.display().to_string(),
-            detail,
-        })?;
-        Ok(model)
+        super::model_file::load(path, "ranker model", Self::validate)
     }
 
     pub fn validate(&self) -> Result<(), String> {

@@ -245,6 +245,14 @@ impl Browser {
         }
     }
 
+    /// The text of the first element matching `css`, once there is one.
+    pub async fn text(&self, css: &str, timeout: Duration) -> String {
+        self.wait_for(css, 1, timeout).await[0]
+            .text()
+            .await
+            .unwrap_or_else(|e| panic!("the text of {css}: {e}"))
+    }
+
     /// Waits up to `timeout` until the script (a JS expression) is truthy.
     pub async fn wait_until(&self, what: &str, expression: &str, timeout: Duration) {
         let deadline = Instant::now() + timeout;
