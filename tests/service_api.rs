@@ -442,15 +442,7 @@ async fn answers_carry_a_calibrated_confidence_and_abstain_below_the_minimum() {
             "{problem}"
         );
     }
-    let metrics = app
-        .client
-        .get(app.url("/metrics"))
-        .send()
-        .await
-        .expect("metrics")
-        .text()
-        .await
-        .expect("text");
+    let (_, _, metrics) = get_text(&app, "/metrics").await;
     assert!(
         metrics.contains("t2g_query_confidence"),
         "the histogram is exported"
@@ -1218,15 +1210,7 @@ async fn overload_is_shed_with_503_and_retry_after() {
         "the queued query is answered"
     );
     assert_eq!(write.await.expect("task"), 201, "the write waited instead");
-    let metrics = app
-        .client
-        .get(app.url("/metrics"))
-        .send()
-        .await
-        .expect("metrics")
-        .text()
-        .await
-        .expect("text");
+    let (_, _, metrics) = get_text(&app, "/metrics").await;
     assert!(
         metrics
             .lines()
