@@ -31,7 +31,7 @@ use crate::geo::haversine_m;
 ///
 /// Chosen for holding across splits of the training traversal (fitted on one, measured on
 /// another, both ways); the raw score, the first candidate's own evidence, the spread and
-/// the query's size added nothing there (`docs/confidence.md`).
+/// the query's size added nothing there (`models/confidence/README.md`).
 pub const FEATURES: [&str; 5] = [
     "margin_rel",
     "margin_5_rel",
