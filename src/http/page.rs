@@ -17,23 +17,35 @@ use crate::service::Service;
 struct Asset {
     body: &'static [u8],
     content_type: &'static str,
+    /// Its ETag, hashed once, on first use.
+    etag: std::sync::OnceLock<String>,
 }
 
-const INDEX: Asset = Asset {
+impl Asset {
+    fn etag(&self) -> &str {
+        self.etag.get_or_init(|| etag(self.body))
+    }
+}
+
+static INDEX: Asset = Asset {
     body: include_bytes!("ui/index.html"),
     content_type: "text/html; charset=utf-8",
+    etag: std::sync::OnceLock::new(),
 };
-const SCRIPT: Asset = Asset {
+static SCRIPT: Asset = Asset {
     body: include_bytes!("ui/app.js"),
     content_type: "text/javascript; charset=utf-8",
+    etag: std::sync::OnceLock::new(),
 };
-const STYLE: Asset = Asset {
+static STYLE: Asset = Asset {
     body: include_bytes!("ui/app.css"),
     content_type: "text/css; charset=utf-8",
+    etag: std::sync::OnceLock::new(),
 };
-const ICON: Asset = Asset {
+static ICON: Asset = Asset {
     body: include_bytes!("ui/favicon.svg"),
     content_type: "image/svg+xml",
+    etag: std::sync::OnceLock::new(),
 };
 
 /// What the page needs to know about this server (`GET /ui/config.json`).
@@ -171,7 +183,7 @@ async fn icon(State(state): State<Arc<PageState>>, headers: HeaderMap) -> Respon
 }
 
 fn asset(state: &PageState, request_headers: &HeaderMap, asset: &Asset) -> Response {
-    let tag = etag(asset.body);
+    let tag = asset.etag();
     let fresh = request_headers
         .get(header::IF_NONE_MATCH)
         .and_then(|v| v.to_str().ok())
@@ -183,7 +195,7 @@ fn asset(state: &PageState, request_headers: &HeaderMap, asset: &Asset) -> Respo
     };
     let headers = response.headers_mut();
     state.headers.apply(headers);
-    if let Ok(tag) = HeaderValue::from_str(&tag) {
+    if let Ok(tag) = HeaderValue::from_str(tag) {
         headers.insert(header::ETAG, tag);
     }
     response
