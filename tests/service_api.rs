@@ -400,6 +400,15 @@ async fn answers_carry_a_calibrated_confidence_and_abstain_below_the_minimum() {
         .post_json("/queries", &json!({"text": text, "k": 10}))
         .await;
     assert_eq!(wide["confidence"], out["confidence"]);
+    // Each candidate's own (the first's is the answer's); past rank 10 there is none, which
+    // the unit tests of `search::confidence` hold (this database has ten places).
+    let listed = wide["candidates"].as_array().expect("candidates");
+    assert_eq!(listed.len(), 10);
+    assert_eq!(listed[0]["confidence"], out["confidence"]);
+    for (i, c) in listed.iter().enumerate() {
+        let p = c["confidence"].as_f64().unwrap_or(f64::NAN);
+        assert!((0.0..=1.0).contains(&p), "rank {}: {c}", i + 1);
+    }
     for i in 0..3 {
         assert_eq!(
             wide["candidates"][i]["place_id"],
@@ -428,6 +437,37 @@ async fn answers_carry_a_calibrated_confidence_and_abstain_below_the_minimum() {
                 .all(|w| w.as_str().is_some_and(|w| !w.is_empty()))
     );
     assert_eq!(strict["candidates"].as_array().map(Vec::len), Some(3));
+    // Every match's explanation shows the answer's confidence, as served, and says why it
+    // abstained; after a restart, read back from SQLite, the same.
+    let answer = json!({
+        "confidence": strict["confidence"],
+        "in_map": false,
+        "min_confidence": 1.0,
+        "abstention": strict["abstention"],
+    });
+    let mut explained = Vec::new();
+    for c in strict["candidates"].as_array().expect("candidates") {
+        let (status, e) = app
+            .get_json(&format!("/explain/{}", c["match_id"].as_str().expect("id")))
+            .await;
+        assert_eq!(status, 200, "{e}");
+        assert_eq!(e["answer"], answer, "{e}");
+        let summary = e["explanation"]["summary"].as_str().unwrap_or_default();
+        assert!(
+            summary.contains("confidence") && summary.contains("likely not in the map"),
+            "{summary}"
+        );
+        explained.push(e);
+    }
+    let (_, open) = app
+        .get_json(&format!(
+            "/explain/{}",
+            out["candidates"][0]["match_id"].as_str().expect("id")
+        ))
+        .await;
+    assert_eq!(open["answer"]["in_map"], true, "{open}");
+    assert_eq!(open["answer"]["confidence"], out["confidence"]);
+    assert!(open["answer"].get("abstention").is_none(), "{open}");
 
     for bad in [json!(-0.1), json!(1.5), json!("high")] {
         let (status, problem) = app
@@ -447,6 +487,18 @@ async fn answers_carry_a_calibrated_confidence_and_abstain_below_the_minimum() {
         metrics.contains("t2g_query_confidence"),
         "the histogram is exported"
     );
+    app.stop().await;
+    let app = TestApp::spawn(dir.path(), |_| {}).await;
+    for before in &explained {
+        let (status, e) = app
+            .get_json(&format!(
+                "/explain/{}",
+                before["match_id"].as_str().expect("id")
+            ))
+            .await;
+        assert_eq!(status, 200, "{e}");
+        assert_eq!(&e, before);
+    }
     app.stop().await;
 }
 

@@ -267,11 +267,33 @@ async fn an_operator_imports_asks_and_sees_why_in_the_browser() {
         confidence.contains("Confidence") && confidence.contains('%'),
         "the answer's confidence is shown: {confidence:?}"
     );
+    // Each listed candidate (the page asks for ten at most) carries its own confidence.
+    let each = browser
+        .wait_for("[data-testid=\"candidate-confidence\"]", ids.len(), WAIT)
+        .await;
+    for e in &each {
+        let t = e.text().await.expect("text");
+        assert!(t.contains("% likely here"), "{t:?}");
+    }
     browser.screenshot("candidates-1280").await;
     let matched = open_first_explanation(&browser).await;
     assert!(
         matched >= 2,
         "matched nodes are highlighted in both graphs: {matched}"
+    );
+    let answer = browser
+        .text(
+            "[data-testid=\"explanation-confidence\"][data-in-map=\"true\"]",
+            WAIT,
+        )
+        .await;
+    let pct = confidence
+        .split_whitespace()
+        .find(|w| w.chars().all(|c| c.is_ascii_digit()))
+        .unwrap_or("none");
+    assert!(
+        answer.contains(&format!("{pct} %")),
+        "the explanation shows the answer's confidence ({pct} %): {answer:?}"
     );
     browser.screenshot("explanation-1280").await;
 

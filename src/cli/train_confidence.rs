@@ -12,13 +12,15 @@ use serde_json::json;
 use crate::config::Config;
 use crate::encode::gat::{EncoderFeatures, GatEncoder};
 use crate::encode::{CachedEncoder, OnnxPhraseEncoder};
-use crate::eval::confidence::{Sample, absent_queries, collect_samples, markdown, report};
+use crate::eval::confidence::{
+    Sample, absent_queries, candidate_samples, collect_samples, markdown, report,
+};
 use crate::eval::dataset::Side;
 use crate::eval::recall::GroundTruth;
 use crate::eval::served::{Serving, build_engine};
 use crate::place::PlaceBuilder;
 use crate::search::alpha::AlphaStrategy;
-use crate::search::confidence::{ConfidenceModel, FEATURES, FORMAT};
+use crate::search::confidence::{CANDIDATE_FEATURES, ConfidenceModel, FEATURES, FORMAT};
 use crate::search::rerank::RankerModel;
 use crate::train::confidence::fit_logistic;
 use crate::train::embed_all;
@@ -46,8 +48,9 @@ pub struct TrainConfidenceArgs {
     k: usize,
     #[command(flatten)]
     models: super::ModelPaths,
-    /// Also write every sample (features, correct, absent, shape) here as JSONL, for
-    /// studying the features.
+    /// Also write every answer here as JSONL, for studying features: its features, shape,
+    /// frames, query size, whether it was absent and right, and its ranked hits with their
+    /// score parts and which of them lie within the radius.
     #[arg(long)]
     dump: Option<PathBuf>,
     /// Output directory: confidence.json.
@@ -117,11 +120,11 @@ pub fn run_train_confidence(args: TrainConfidenceArgs, config: &Config) -> anyho
                     .append(true)
                     .open(dump)
                     .with_context(|| format!("open {}", dump.display()))?;
-                for s in &got {
+                for (i, s) in got.iter().enumerate() {
                     writeln!(
                         file,
                         "{}",
-                        json!({ "shape": shape, "file": file_index, "features": s.features.to_vec(), "score": s.score, "margin": s.margin, "correct": s.correct, "absent": s.absent })
+                        json!({ "shape": shape, "file": file_index, "frames": side.frame_graphs[i].len(), "query_nodes": side.graphs[i].nodes.len(), "features": s.features.to_vec(), "score": s.score, "margin": s.margin, "correct": s.correct, "absent": s.absent, "hits": s.hits, "hits_correct": s.hits_correct })
                     )?;
                 }
             }
@@ -131,12 +134,15 @@ pub fn run_train_confidence(args: TrainConfidenceArgs, config: &Config) -> anyho
     let x: Vec<Vec<f64>> = samples.iter().map(|s| s.features.to_vec()).collect();
     let y: Vec<bool> = samples.iter().map(|s| s.correct).collect();
     let model = fit_logistic(&FEATURES, &x, &y, args.l2);
+    let (cx, cy) = candidate_samples(&samples, radius_m);
+    let candidate = fit_logistic(&CANDIDATE_FEATURES, &cx, &cy, args.l2);
     let column =
         |f: fn(&Sample) -> f64| -> Vec<Vec<f64>> { samples.iter().map(|s| vec![f(s)]).collect() };
     let confidence = ConfidenceModel {
         format: FORMAT,
         radius_m,
         model,
+        candidate,
         baseline_score: fit_logistic(&["score"], &column(|s| s.score), &y, 0.0),
         baseline_margin: fit_logistic(&["margin"], &column(|s| s.margin), &y, 0.0),
         trained_on: json!({

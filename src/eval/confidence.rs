@@ -13,8 +13,10 @@ use super::recall::GroundTruth;
 use super::served::Serving;
 use crate::graph::stats::stats;
 use crate::search::alpha::AlphaStrategy;
-use crate::search::confidence::{ConfidenceFeatures, ConfidenceModel, features};
-use crate::search::{EngineQuery, SearchFilter, SearchMode};
+use crate::search::confidence::{
+    ConfidenceFeatures, ConfidenceModel, TOP, candidate_features, features,
+};
+use crate::search::{EngineQuery, Hit, SearchFilter, SearchMode};
 
 /// One answered query.
 #[derive(Debug, Clone)]
@@ -27,6 +29,28 @@ pub struct Sample {
     /// The baselines': the first score, and its margin over the second.
     pub score: f64,
     pub margin: f64,
+    /// The first [`TOP`] hits as ranked, and which of them lie within the radius (for
+    /// `t2g train-confidence --dump`).
+    pub hits: Vec<Hit>,
+    pub hits_correct: Vec<bool>,
+    /// Frames the query was sent as.
+    pub frames: usize,
+}
+
+/// The candidates at ranks 2 to [`TOP`] of every answer: their features and whether each lies
+/// within the radius (what the candidate model is fitted and measured on).
+pub fn candidate_samples(samples: &[Sample], radius_m: f64) -> (Vec<Vec<f64>>, Vec<bool>) {
+    let mut x = Vec::new();
+    let mut y = Vec::new();
+    for s in samples {
+        for (i, &right) in s.hits_correct.iter().enumerate().skip(1) {
+            if let Some(f) = candidate_features(&s.hits, i, s.frames, radius_m) {
+                x.push(f.to_vec());
+                y.push(right);
+            }
+        }
+    }
+    (x, y)
 }
 
 /// Which queries are made absent: a seeded draw, the same for every run.
@@ -84,6 +108,11 @@ pub fn collect_samples(
                 .hits
                 .first()
                 .is_some_and(|h| positives.contains(&(h.meta.id as usize)));
+        let top: Vec<Hit> = ranked.hits.iter().take(TOP).cloned().collect();
+        let hits_correct = top
+            .iter()
+            .map(|h| !hidden && positives.contains(&(h.meta.id as usize)))
+            .collect();
         out.push(Sample {
             features: features(&ranked.hits, frames.len().max(1), truth.radius_m),
             correct,
@@ -94,6 +123,9 @@ pub fn collect_samples(
                 [a] => a.score,
                 [] => 0.0,
             },
+            hits: top,
+            hits_correct,
+            frames: frames.len().max(1),
         });
     }
     Ok(out)
@@ -254,6 +286,21 @@ pub struct ConfidenceReport {
     pub absent_share: f64,
     pub radius_m: f64,
     pub methods: Vec<MethodReport>,
+    /// The per-candidate confidence of ranks 2 to 10.
+    pub candidates: CandidateReport,
+}
+
+/// How well the per-candidate confidence of ranks 2 to [`TOP`] is calibrated.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CandidateReport {
+    pub candidates: usize,
+    /// Those within the radius.
+    pub right: usize,
+    pub average_precision: f64,
+    pub ece: f64,
+    pub ece_95: [f64; 2],
+    /// Mean probability: calibrated when it is near `right / candidates`.
+    pub mean_probability: f64,
 }
 
 fn reliability(probability: &[f64], label: &[bool], bins: usize) -> Vec<(f64, f64, usize)> {
@@ -333,6 +380,18 @@ pub fn report(model: &ConfidenceModel, samples: &[Sample], absent_share: f64) ->
             method("raw top-1 score (calibrated)", &raw, samples),
             method("margin s1 − s2 (calibrated)", &margin, samples),
         ],
+        candidates: {
+            let (x, y) = candidate_samples(samples, model.radius_m);
+            let p: Vec<f64> = x.iter().map(|f| model.candidate.probability(f)).collect();
+            CandidateReport {
+                candidates: y.len(),
+                right: y.iter().filter(|&&r| r).count(),
+                average_precision: average_precision(&p, &y),
+                ece: ece(&p, &y, 10),
+                ece_95: ece_interval(&p, &y, 10, 1000),
+                mean_probability: p.iter().sum::<f64>() / p.len().max(1) as f64,
+            }
+        },
     }
 }
 
@@ -364,6 +423,20 @@ pub fn markdown(r: &ConfidenceReport) -> String {
             100.0 * m.absent_below_half
         ));
     }
+    let c = &r.candidates;
+    out.push_str(&format!(
+        "\nEach candidate's confidence, ranks 2–{TOP}: {} candidates, {} within {} m ({:.1} %), \
+         mean probability {:.1} %; AP {:.3}, ECE {:.3} [{:.3}, {:.3}].\n",
+        c.candidates,
+        c.right,
+        r.radius_m,
+        100.0 * c.right as f64 / c.candidates.max(1) as f64,
+        100.0 * c.mean_probability,
+        c.average_precision,
+        c.ece,
+        c.ece_95[0],
+        c.ece_95[1]
+    ));
     out
 }
 

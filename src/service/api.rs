@@ -8,6 +8,7 @@ use crate::geo::Location;
 use crate::graph::SceneGraph;
 use crate::graph::stats::GraphStats;
 use crate::search::alpha::AlphaChoice;
+use crate::search::confidence::AnswerConfidence;
 use crate::search::rerank::RankBreakdown;
 use crate::search::{
     Explanation, GeoEvidence, GeoPrior, PlaceMeta, Ranking, ScoreBreakdown, SearchMode,
@@ -172,6 +173,12 @@ pub struct CandidateOut {
     /// The ranking score: `ranking.final` (learned ranking) or `breakdown.final` (fusions),
     /// plus the geographic part, if any.
     pub score: f64,
+    /// The calibrated probability that this candidate lies within
+    /// `search.confidence_radius_m` of where the query was taken: the answer's `confidence`
+    /// for the first, a model of its own for ranks 2 to 10, none past 10 or without a
+    /// confidence model. Several candidates may be right at once (neighbouring places).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub confidence: Option<f64>,
     /// Cosine of the learned graph embeddings.
     pub semantic: f64,
     /// TF-IDF cosine of node phrases.
@@ -307,6 +314,12 @@ pub struct MatchExplanation {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     #[schema(value_type = Option<Object>)]
     pub ranking: Option<RankBreakdown>,
+    /// The confidence of the answer this match was part of: the probability that its
+    /// *first* candidate is right, whether it was in the map, and why not (absent without a
+    /// confidence model, and for matches stored before there was one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(value_type = Option<Object>)]
+    pub answer: Option<AnswerConfidence>,
     #[schema(value_type = Object)]
     pub query_graph: SceneGraph,
     #[schema(value_type = Object)]

@@ -20,6 +20,7 @@ use super::error::ServiceError;
 use super::matches::{RecentMatch, RecentQuery};
 use super::place_graphs::{MatchSeed, PlaceGraph};
 use crate::graph::{Node, SceneGraph};
+use crate::search::confidence::{AnswerConfidence, Assessment};
 use crate::search::dense::{dot, dot_each};
 use crate::search::{ExplainOptions, Hit, explain};
 
@@ -30,16 +31,21 @@ const MATCHED_NODES_LISTED: usize = 5;
 pub struct Ranked {
     pub candidates: Vec<CandidateOut>,
     pub matches: Vec<Arc<RecentMatch>>,
+    /// The answer's confidence, when a confidence model gave one.
+    pub answer: Option<Arc<AnswerConfidence>>,
     pub explain_ms: f64,
 }
 
 impl Service {
-    /// The response candidates of `hits` with their strongest node correspondences (runs on
-    /// the CPU pool; reads place graphs through the cache).
+    /// The response candidates of `hits` with their strongest node correspondences, and the
+    /// answer's `confidence` with the share of the query's objects its first candidate
+    /// matched (runs on the CPU pool; reads place graphs through the cache).
     pub(super) fn rank_matches(
         &self,
         query: &Arc<RecentQuery>,
         hits: Vec<Hit>,
+        confidence: Option<&Assessment>,
+        min_confidence: f64,
     ) -> Result<Ranked, ServiceError> {
         let started = Instant::now();
         let loaded = self.loaded()?;
@@ -82,6 +88,7 @@ impl Service {
 
         let mut candidates = Vec::with_capacity(hits.len());
         let mut matches = Vec::with_capacity(hits.len());
+        let mut answer = None;
         for (rank, (hit, graph)) in hits.into_iter().zip(graphs.iter().cloned()).enumerate() {
             let matched_nodes = match &graph {
                 Some(g) => {
@@ -90,8 +97,22 @@ impl Service {
                         .get()
                         .map(|vs| vs.iter().map(|v| &**v).collect())
                         .unwrap_or_default();
-                    top_correspondences(&query_vectors, &place_vectors, threshold)
+                    let found = correspondences(&query_vectors, &place_vectors, threshold);
+                    if rank == 0 {
+                        // One place node per query node (an assignment): the share matched.
+                        let coverage = found.len() as f64 / query_phrases.len().max(1) as f64;
+                        answer = confidence.map(|a| {
+                            Arc::new(AnswerConfidence::new(
+                                a.confidence,
+                                &a.features,
+                                min_confidence,
+                                Some(coverage),
+                            ))
+                        });
+                    }
+                    found
                         .into_iter()
+                        .take(MATCHED_NODES_LISTED)
                         .map(|(i, j, similarity)| MatchedNode {
                             query_node: query_phrases[i].clone(),
                             place_node: g.phrases[j].clone(),
@@ -100,7 +121,19 @@ impl Service {
                         .collect()
                 }
                 // Deleted between search and explanation: nothing corresponds.
-                None => Vec::new(),
+                None => {
+                    if rank == 0 {
+                        answer = confidence.map(|a| {
+                            Arc::new(AnswerConfidence::new(
+                                a.confidence,
+                                &a.features,
+                                min_confidence,
+                                Some(0.0),
+                            ))
+                        });
+                    }
+                    Vec::new()
+                }
             };
             // Time-ordered (UUID v7, same 32 hex digits as before): match ids are the key of
             // the `matches` table and its autoindex, where random ids made every insert touch
@@ -116,6 +149,7 @@ impl Service {
                 traversal: hit.meta.traversal.clone(),
                 location: hit.meta.location,
                 score: hit.score,
+                confidence: confidence.and_then(|a| a.candidates.get(rank).copied().flatten()),
                 semantic: hit.breakdown.semantic,
                 lexical: hit.breakdown.lexical,
                 structural: hit.breakdown.structural,
@@ -134,11 +168,13 @@ impl Service {
                 score: hit.breakdown,
                 ranking: hit.rank,
                 graph,
+                answer: answer.clone(),
             }));
         }
         Ok(Ranked {
             candidates,
             matches,
+            answer,
             explain_ms: started.elapsed().as_secs_f64() * 1e3,
         })
     }
@@ -162,6 +198,7 @@ impl Service {
                     score: m.score,
                     ranking: m.ranking.clone(),
                     encoder: m.query.encoder.clone(),
+                    answer: m.answer.as_deref().cloned(),
                 },
                 query_graph: m.query.graph.clone(),
                 place_graph: m
@@ -285,6 +322,12 @@ impl Service {
             &similarity,
             &ExplainOptions::default(),
         );
+        let answer_sentence = inputs
+            .seed
+            .answer
+            .as_ref()
+            .map(|a| format!(" {}", a.sentence()))
+            .unwrap_or_default();
         if let Some(r) = &inputs.seed.ranking {
             explanation.summary = format!(
                 "{} {} (The first stage's fused score, which chose the candidates, is {:.3}.)",
@@ -297,6 +340,7 @@ impl Service {
                 inputs.seed.score.final_score
             );
         }
+        explanation.summary.push_str(&answer_sentence);
         Ok(MatchExplanation {
             match_id: inputs.match_id,
             query_id: inputs.query_id,
@@ -305,6 +349,7 @@ impl Service {
             alpha: inputs.seed.alpha,
             explanation,
             ranking: inputs.seed.ranking,
+            answer: inputs.seed.answer,
             query_graph: inputs.query_graph,
             place_graph: inputs.place_graph,
         })
@@ -342,11 +387,11 @@ impl ExplainInputs {
     }
 }
 
-/// The [`MATCHED_NODES_LISTED`] strongest correspondences `(query node, place node,
-/// similarity)` of the optimal one-to-one assignment, exactly as [`explain`] finds them
+/// The correspondences `(query node, place node, similarity)` of the optimal one-to-one
+/// assignment, exactly as [`explain`] finds them
 /// (the same integer weights, orientation and threshold), strongest first (ties in query
 /// order). An empty vector scores 0 with everything.
-pub fn top_correspondences(
+pub fn correspondences(
     query: &[&[f32]],
     place: &[&[f32]],
     threshold: f64,
@@ -379,7 +424,6 @@ pub fn top_correspondences(
         .collect();
     // Stable: equal similarities stay in query order, as the response always listed them.
     found.sort_by(|a, b| b.2.total_cmp(&a.2));
-    found.truncate(MATCHED_NODES_LISTED);
     found
 }
 
@@ -413,7 +457,7 @@ mod tests {
 
     /// The listed correspondences are the strongest of the full explanation's, in order.
     #[test]
-    fn top_correspondences_are_those_of_the_full_explanation() {
+    fn correspondences_are_those_of_the_full_explanation() {
         let features = HashedBagOfWords::new(64);
         let labels = [
             "church",
@@ -459,11 +503,10 @@ mod tests {
             best.sort_by(|a, b| b.similarity.total_cmp(&a.similarity));
             let expected: Vec<(String, String, f64)> = best
                 .into_iter()
-                .take(MATCHED_NODES_LISTED)
                 .map(|c| (c.query_node.clone(), c.place_node.clone(), c.similarity))
                 .collect();
             let got: Vec<(String, String, f64)> =
-                top_correspondences(&q_refs, &p_refs, options.threshold)
+                correspondences(&q_refs, &p_refs, options.threshold)
                     .into_iter()
                     .map(|(i, j, s)| (query.nodes[i].id.clone(), place.nodes[j].id.clone(), s))
                     .collect();
@@ -491,34 +534,51 @@ mod tests {
             reason: "r".into(),
         };
         let score = ScoreBreakdown::new(0.25, 0.5, 0.9).unwrap();
-        let written = serde_json::to_value(MatchSeedRef {
-            place: &place,
-            alpha: &alpha,
-            score,
-            ranking: None,
-            encoder: "enc",
-        })
-        .unwrap();
-        let owned = MatchSeed {
-            place: place.clone(),
-            alpha: alpha.clone(),
-            score,
-            ranking: None,
-            encoder: "enc".into(),
+        let answer = AnswerConfidence {
+            confidence: 0.25,
+            in_map: false,
+            min_confidence: 0.5,
+            abstention: vec!["a small margin".into()],
         };
-        assert_eq!(written, serde_json::to_value(&owned).unwrap());
-        let back: MatchSeed = serde_json::from_value(written).unwrap();
-        assert_eq!(
-            (back.place.id, back.alpha, back.encoder),
-            (7, alpha, "enc".to_owned())
-        );
+        for answer in [None, Some(&answer)] {
+            let written = serde_json::to_value(MatchSeedRef {
+                place: &place,
+                alpha: &alpha,
+                score,
+                ranking: None,
+                encoder: "enc",
+                answer,
+            })
+            .unwrap();
+            let owned = MatchSeed {
+                place: place.clone(),
+                alpha: alpha.clone(),
+                score,
+                ranking: None,
+                encoder: "enc".into(),
+                answer: answer.cloned(),
+            };
+            assert_eq!(written, serde_json::to_value(&owned).unwrap());
+            // Seeds written before answers had a confidence have no `answer`.
+            assert_eq!(written.get("answer").is_some(), answer.is_some());
+            let back: MatchSeed = serde_json::from_value(written).unwrap();
+            assert_eq!(
+                (
+                    back.place.id,
+                    &back.alpha,
+                    back.encoder,
+                    back.answer.as_ref()
+                ),
+                (7, &alpha, "enc".to_owned(), answer)
+            );
+        }
     }
 
     #[test]
     fn nothing_corresponds_to_an_empty_graph() {
         let v = [1.0f32, 0.0];
-        assert!(top_correspondences(&[&v], &[], 0.5).is_empty());
-        assert!(top_correspondences(&[], &[&v], 0.5).is_empty());
-        assert_eq!(top_correspondences(&[&v], &[&[]], 0.5), vec![]);
+        assert!(correspondences(&[&v], &[], 0.5).is_empty());
+        assert!(correspondences(&[], &[&v], 0.5).is_empty());
+        assert_eq!(correspondences(&[&v], &[&[]], 0.5), vec![]);
     }
 }

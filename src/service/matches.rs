@@ -22,6 +22,7 @@ use super::api::MatchExplanation;
 use super::place_graphs::{MatchSeedRef, PlaceGraph};
 use crate::graph::SceneGraph;
 use crate::search::alpha::AlphaChoice;
+use crate::search::confidence::AnswerConfidence;
 use crate::search::rerank::RankBreakdown;
 use crate::search::{PlaceMeta, ScoreBreakdown};
 use crate::store::{
@@ -68,6 +69,8 @@ pub struct RecentMatch {
     pub ranking: Option<RankBreakdown>,
     /// The place graph the query saw (`None`: the place was deleted before it was read).
     pub graph: Option<Arc<PlaceGraph>>,
+    /// The answer's confidence, shared by its matches.
+    pub answer: Option<Arc<AnswerConfidence>>,
 }
 
 enum Write {
@@ -266,6 +269,7 @@ fn rows(
                 score: m.score,
                 ranking: m.ranking.as_ref(),
                 encoder: &query.encoder,
+                answer: m.answer.as_deref(),
             };
             NewMatch {
                 id: m.match_id.clone(),

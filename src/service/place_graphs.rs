@@ -11,6 +11,7 @@ use serde::{Deserialize, Serialize};
 use super::error::ServiceError;
 use crate::graph::{Node, SceneGraph};
 use crate::search::alpha::AlphaChoice;
+use crate::search::confidence::AnswerConfidence;
 use crate::search::rerank::RankBreakdown;
 use crate::search::{PlaceMeta, ScoreBreakdown};
 use crate::store::Store;
@@ -153,6 +154,9 @@ pub struct MatchSeed {
     pub ranking: Option<RankBreakdown>,
     /// The phrase encoder whose vectors gave the node similarities.
     pub encoder: String,
+    /// The confidence of the answer the match was part of (none before there was one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub answer: Option<AnswerConfidence>,
 }
 
 /// [`MatchSeed`] borrowed, for writing it: the same JSON (names and order of the fields).
@@ -164,4 +168,6 @@ pub struct MatchSeedRef<'a> {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub ranking: Option<&'a RankBreakdown>,
     pub encoder: &'a str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub answer: Option<&'a AnswerConfidence>,
 }

@@ -14,7 +14,7 @@ use super::matches::RecentQuery;
 use crate::graph::SceneGraph;
 use crate::graph::stats::stats;
 use crate::search::alpha::AlphaStrategy;
-use crate::search::confidence::{ConfidenceFeatures, features, low_confidence_reasons};
+use crate::search::confidence::Assessment;
 use crate::search::{EngineQuery, Hit, Ranking, SearchFilter, SearchMode};
 
 /// Candidates returned when a query names no `k`.
@@ -22,8 +22,8 @@ pub const DEFAULT_K: usize = 10;
 
 struct Scored {
     hits: Vec<Hit>,
-    /// The calibrated confidence of the first hit, with the evidence it was read from.
-    confidence: Option<(f64, ConfidenceFeatures)>,
+    /// The calibrated confidences of the hits, and the evidence the first's was read from.
+    confidence: Option<Assessment>,
     mode: &'static str,
     scored: usize,
     encode_ms: f64,
@@ -159,7 +159,12 @@ impl Service {
                     ranking,
                     &filter,
                 )?;
-                let ranked = s.rank_matches(&for_cpu, std::mem::take(&mut scored.hits))?;
+                let ranked = s.rank_matches(
+                    &for_cpu,
+                    std::mem::take(&mut scored.hits),
+                    scored.confidence.as_ref(),
+                    min_confidence,
+                )?;
                 Ok((scored, ranked))
             })
             .await?;
@@ -182,23 +187,11 @@ impl Service {
             .record(timings.search_ms / 1e3);
         metrics::histogram!("t2g_query_stage_seconds", "stage" => "explain")
             .record(timings.explain_ms / 1e3);
-        let (confidence, in_map, abstention) = match scored.confidence {
-            Some((c, f)) => {
-                metrics::histogram!("t2g_query_confidence").record(c);
-                let in_map = c >= min_confidence;
-                let why = (!in_map).then(|| {
-                    // Share of the query's objects the first candidate matched.
-                    let coverage = candidates.first().map(|c| {
-                        let matched: std::collections::HashSet<&str> = c
-                            .matched_nodes
-                            .iter()
-                            .map(|m| m.query_node.as_str())
-                            .collect();
-                        matched.len() as f64 / query_graph.nodes.len().max(1) as f64
-                    });
-                    low_confidence_reasons(&f, coverage)
-                });
-                (Some(c), Some(in_map), why)
+        let (confidence, in_map, abstention) = match ranked.answer {
+            Some(a) => {
+                metrics::histogram!("t2g_query_confidence").record(a.confidence);
+                let why = (!a.in_map).then(|| a.abstention.clone());
+                (Some(a.confidence), Some(a.in_map), why)
             }
             None => (None, None, None),
         };
@@ -263,12 +256,9 @@ impl Service {
             self.config.search.rerank.candidates,
         )?;
         let confidence = confidence_model.map(|model| {
-            let f = features(
-                &ranked.hits,
-                views.len().max(1),
-                self.config.search.confidence_radius_m,
-            );
-            (model.confidence(&f), f)
+            let mut a = model.assess(&ranked.hits, views.len().max(1));
+            a.candidates.truncate(k);
+            a
         });
         ranked.hits.truncate(k);
         metrics::histogram!("t2g_query_stage_seconds", "stage" => "rerank")

@@ -648,7 +648,15 @@
       h('span', { class: 'rank', text: `#${rank}` }), ' ',
       h('span', { class: 'cand-key', text: c.key }), ' ',
       h('span', { class: 'cand-trav', text: c.traversal }),
-      h('span', { class: 'cand-score' }, 'score ', h('strong', { text: fmt(c.score) }))),
+      h('span', { class: 'cand-score' }, 'score ', h('strong', { text: fmt(c.score) })),
+      isNum(c.confidence)
+        ? h('span', {
+          class: 'cand-conf',
+          'data-testid': 'candidate-confidence',
+          title: 'The calibrated probability that this place is where the query was taken',
+          text: ` · ${Math.round(100 * c.confidence)} % likely here`,
+        })
+        : null),
     scoreBar(parts, domain),
     h('span', { class: 'visually-hidden', text: '. ' }),
     h('span', { class: 'visually-hidden', 'data-testid': 'score-parts-text', text: `Score parts: ${partsText(parts)}.` }),
@@ -1589,6 +1597,7 @@
     const body = $('explanation-body');
     body.replaceChildren(
       h('p', { class: 'summary', 'data-testid': 'explanation-summary', text: e.summary || '' }),
+      answerConfidence(ex.answer),
       alpha.reason ? h('p', { class: 'hint', text: `Alpha: ${alpha.reason}` }) : null,
       downloadButtons(ex.match_id || item.c.match_id),
       h('p', { class: 'hint', text: 'Matched objects carry the same number in both graphs; focus or hover one to light up its partner. Agreeing relations are drawn thick and orange; objects without a match are dimmed.' }),
@@ -1602,6 +1611,25 @@
           unmatchedList('Unmatched query objects', e.unmatched_query_nodes || [], 'unmatched-query'),
           unmatchedList('Unmatched place objects', e.unmatched_place_nodes || [], 'unmatched-place'))));
     linkPartners(graphs);
+  }
+
+  /**
+   * The confidence of the answer an explained match came from (absent without a
+   * confidence model): the probability that the answer's *first* candidate is right.
+   */
+  function answerConfidence(answer) {
+    if (!answer || !isNum(answer.confidence)) return null;
+    const pct = `${Math.round(100 * answer.confidence)} %`;
+    const text = answer.in_map
+      ? `The answer's confidence that its first candidate is right: ${pct}.`
+      : `The answer's confidence was ${pct}, below the minimum of ${Math.round(100 * answer.min_confidence)} %: likely not in the map${(answer.abstention || []).length ? ` (${answer.abstention.join('; ')})` : ''}.`;
+    return h('p', {
+      class: answer.in_map ? 'confidence' : 'confidence not-in-map',
+      'data-testid': 'explanation-confidence',
+      'data-confidence': String(answer.confidence),
+      'data-in-map': String(Boolean(answer.in_map)),
+      text,
+    });
   }
 
   // ------------------------------------------------------------------ Browse
