@@ -1,7 +1,8 @@
 //! Build-time facts the binary reports.
 //!
-//! - `sqlx::migrate!()` embeds `migrations/` at compile time; without the rerun line Cargo
-//!   would not rebuild when a migration is added, and the binary would silently miss it.
+//! - `sqlx::migrate!()` embeds `migrations/sqlite/` and `migrations/postgres/` at compile
+//!   time; without the rerun line Cargo would not rebuild when a migration is added, and the
+//!   binary would silently miss it.
 //! - `T2G_GIT_COMMIT`: the commit the binary was built from (`t2g eval`'s manifest), or
 //!   "unknown" outside a git checkout; "-dirty" when tracked files had changes.
 use std::process::Command;

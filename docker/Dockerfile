@@ -21,7 +21,7 @@ COPY Cargo.toml Cargo.lock build.rs ./
 # Cargo.toml declares [[bench]] targets: cargo refuses the manifest when their files are
 # missing, even for `--bin t2g`.
 COPY benches benches
-# Compiled in: sqlx::migrate!() embeds migrations/; include_str!/include_bytes! take the
+# Compiled in: sqlx::migrate!() embeds migrations/sqlite and migrations/postgres; include_str!/include_bytes! take the
 # vocabulary, lexicon and defaults (config/), prompts/, the scene-graph schema (openapi/)
 # and the plot font (assets/).
 COPY migrations migrations

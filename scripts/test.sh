@@ -25,6 +25,20 @@ if ! command -v chromium >/dev/null 2>&1 || ! command -v chromedriver >/dev/null
   fi
 fi
 
+# The PostgreSQL tests (tests/store.rs, tests/postgres_service.rs) start Debian's server
+# from /usr/lib/postgresql/*/bin (initdb is not on PATH) as the postgres user. As root,
+# install it when missing; otherwise say what to install (the tests never skip).
+if ! ls /usr/lib/postgresql/*/bin/initdb >/dev/null 2>&1 || ! id postgres >/dev/null 2>&1; then
+  if [ "$(id -u)" -eq 0 ] && command -v apt-get >/dev/null 2>&1; then
+    echo "test.sh: installing postgresql for the PostgreSQL tests"
+    (apt-get install -y -q --no-install-recommends postgresql >/dev/null 2>&1 ||
+      { apt-get update -q >/dev/null 2>&1 && apt-get install -y -q --no-install-recommends postgresql >/dev/null; })
+  else
+    echo "test.sh: the PostgreSQL tests need Debian's postgresql; run as root or: sudo apt-get install postgresql" >&2
+    exit 1
+  fi
+fi
+
 echo "test.sh: vector kernels T2G_SIMD=${T2G_SIMD:-auto}; CPU: $(sed -n 's/^model name[[:space:]]*: //p' /proc/cpuinfo 2>/dev/null | head -n 1)"
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT

@@ -10,7 +10,7 @@ use utoipa::ToSchema;
 use crate::service::ServiceError;
 
 /// `Retry-After` (seconds) on answers that a retry may fix: still starting, timed out,
-/// overloaded.
+/// overloaded, the database unreachable or the service shutting down.
 pub const RETRY_AFTER_S: u32 = 1;
 
 /// Every error body.
@@ -100,7 +100,7 @@ impl IntoResponse for ServiceError {
                 );
             }
             // Transient: worth a retry after a short pause.
-            Self::NotReady(_) | Self::Timeout(_) | Self::Overloaded(_) => {
+            Self::NotReady(_) | Self::Timeout(_) | Self::Overloaded(_) | Self::Unavailable(_) => {
                 headers.insert(
                     axum::http::header::RETRY_AFTER,
                     axum::http::HeaderValue::from(RETRY_AFTER_S),

@@ -287,6 +287,8 @@ pub struct Health {
 pub struct Readiness {
     pub ready: bool,
     pub places: usize,
+    /// The database: `sqlite` or `postgres`.
+    pub store: String,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub detail: Option<String>,
 }

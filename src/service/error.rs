@@ -63,7 +63,12 @@ impl ServiceError {
 
 impl From<crate::store::StoreError> for ServiceError {
     fn from(e: crate::store::StoreError) -> Self {
-        Self::Internal(format!("database: {e}"))
+        if e.is_unavailable() {
+            // 503 with Retry-After: the database comes back, the request can be repeated.
+            Self::Unavailable(format!("database: {e}"))
+        } else {
+            Self::Internal(format!("database: {e}"))
+        }
     }
 }
 

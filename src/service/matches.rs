@@ -223,6 +223,15 @@ async fn write(
         }
         Err(e) => e,
     };
+    if outcome.is_unavailable() {
+        // The database is down: one by one would wait out the connection timeout per query
+        // while queries queue behind the writer. The matches stay explainable from memory
+        // (the recent-match cache) and are counted as dropped.
+        tracing::error!(queries = rows.len(), error = %outcome, "the database is unavailable: matches dropped");
+        metrics::counter!("t2g_match_writes_total", "outcome" => "dropped")
+            .increment(rows.len() as u64);
+        return;
+    }
     tracing::warn!(queries = rows.len(), error = %outcome, "storing a batch of matches failed; storing them one by one");
     match store.put_query_batch(&[], &graphs).await {
         Ok(()) => stored.extend(graphs.into_iter().map(|g| (g.content_hash, now))),

@@ -1,30 +1,28 @@
-//! Opening the database: file creation, connection settings, migrations, the two pools.
+//! Opening the database: connection settings, migrations (`migrations/sqlite/` or
+//! `migrations/postgres/`), the two pools.
 
 use std::path::Path;
+use std::str::FromStr as _;
 use std::time::Duration;
 
-use sqlx::SqlitePool;
+use sqlx::postgres::{PgConnectOptions, PgPoolOptions};
 use sqlx::sqlite::{SqliteConnectOptions, SqliteJournalMode, SqlitePoolOptions, SqliteSynchronous};
+use sqlx::{PgPool, SqlitePool};
 
-use super::{StoreConfig, StoreError};
+use super::{DatabaseUrl, StoreConfig, StoreError};
 
 /// The database file name inside the data directory.
 pub const DB_FILE_NAME: &str = "t2g.sqlite";
 
-/// Opens the writer pool (running migrations on it) and then the reader pool.
-pub(super) async fn open_pools(
+/// Connections of the PostgreSQL write pool: writes of one replica rarely overlap (the match
+/// writer, an import batch, an upsert), and each holds its connection for one transaction.
+const PG_WRITE_CONNECTIONS: u32 = 4;
+
+/// Opens the SQLite writer pool (running migrations on it) and then the reader pool.
+pub(super) async fn open_sqlite(
     data_dir: &Path,
     config: &StoreConfig,
 ) -> Result<(SqlitePool, SqlitePool), StoreError> {
-    if config.read_connections == 0 {
-        return Err(StoreError::Invalid(
-            "store.read_connections must be at least 1".into(),
-        ));
-    }
-    std::fs::create_dir_all(data_dir).map_err(|source| StoreError::Io {
-        path: data_dir.to_path_buf(),
-        source,
-    })?;
     let path = data_dir.join(DB_FILE_NAME);
     let busy = Duration::from_millis(config.busy_timeout_ms);
     let base = SqliteConnectOptions::new()
@@ -54,7 +52,7 @@ pub(super) async fn open_pools(
         .test_before_acquire(false)
         .connect_with(writer_options)
         .await?;
-    sqlx::migrate!().run(&writer).await?;
+    sqlx::migrate!("migrations/sqlite").run(&writer).await?;
 
     let reader_options = base.read_only(true);
     let reader = SqlitePoolOptions::new()
@@ -64,4 +62,57 @@ pub(super) async fn open_pools(
         .await?;
     tracing::debug!(path = %path.display(), "store opened");
     Ok((writer, reader))
+}
+
+/// Opens the PostgreSQL pools and applies pending migrations (under sqlx's advisory lock, so
+/// replicas starting together apply each once).
+pub(super) async fn open_postgres(
+    url: &DatabaseUrl,
+    config: &StoreConfig,
+) -> Result<(PgPool, PgPool), StoreError> {
+    if !url.is_postgres() {
+        return Err(StoreError::Invalid(format!(
+            "store.url must be postgres://… (or unset for SQLite in server.data_dir), got {url}"
+        )));
+    }
+    let timeout = config.busy_timeout_ms.to_string();
+    let options = PgConnectOptions::from_str(url.expose())
+        .map_err(|e| StoreError::Invalid(format!("store.url {url}: {}", redact_error(&e, url))))?
+        .application_name("t2g")
+        .options([
+            ("statement_timeout", timeout.as_str()),
+            ("lock_timeout", timeout.as_str()),
+        ]);
+    let acquire = Duration::from_millis(config.busy_timeout_ms.max(1000));
+    let connect = |size: u32| {
+        PgPoolOptions::new()
+            .max_connections(size)
+            .acquire_timeout(acquire)
+            .connect_with(options.clone())
+    };
+    let writer = connect(PG_WRITE_CONNECTIONS)
+        .await
+        .map_err(|e| StoreError::Unavailable(format!("{url}: {}", redact_error(&e, url))))?;
+    sqlx::migrate!("migrations/postgres").run(&writer).await?;
+    let reader = connect(config.read_connections)
+        .await
+        .map_err(|e| StoreError::Unavailable(format!("{url}: {}", redact_error(&e, url))))?;
+    tracing::debug!(url = %url, "store opened");
+    Ok((writer, reader))
+}
+
+/// A driver error's text with the URL's password taken out, should the driver quote it.
+fn redact_error(e: &dyn std::fmt::Display, url: &DatabaseUrl) -> String {
+    let text = e.to_string();
+    match password_of(url.expose()) {
+        Some(p) if !p.is_empty() => text.replace(p, "***"),
+        _ => text,
+    }
+}
+
+fn password_of(url: &str) -> Option<&str> {
+    let rest = &url[url.find("://")? + 3..];
+    let authority = &rest[..rest.find(['/', '?', '#']).unwrap_or(rest.len())];
+    let userinfo = &authority[..authority.rfind('@')?];
+    Some(&userinfo[userinfo.find(':')? + 1..])
 }

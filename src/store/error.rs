@@ -28,6 +28,9 @@ pub enum StoreError {
     /// A row with this identity already exists (e.g. a reused query id).
     #[error("{what} already exists")]
     Conflict { what: String },
+    /// The database server cannot be reached (PostgreSQL down, or every connection busy).
+    #[error("database unavailable: {0}")]
+    Unavailable(String),
 }
 
 impl StoreError {
@@ -37,6 +40,22 @@ impl StoreError {
 
     pub(crate) fn corrupt(what: impl Into<String>) -> Self {
         StoreError::Corrupt { what: what.into() }
+    }
+
+    /// Whether the database could not be reached, rather than refusing the statement: a
+    /// dropped or refused connection, or no free connection in time.
+    pub fn is_unavailable(&self) -> bool {
+        match self {
+            StoreError::Unavailable(_) => true,
+            StoreError::Sqlx(e) => matches!(
+                e,
+                sqlx::Error::Io(_)
+                    | sqlx::Error::PoolTimedOut
+                    | sqlx::Error::PoolClosed
+                    | sqlx::Error::WorkerCrashed
+            ),
+            _ => false,
+        }
     }
 
     /// Maps a unique-constraint violation to [`StoreError::Conflict`], anything else as is.

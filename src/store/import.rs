@@ -2,8 +2,7 @@
 //! an import interrupted at any point resumes from `next_line` and applies every line
 //! exactly once.
 
-use super::places::upsert_in;
-use super::{NewPlace, Store, StoreError, UpsertOutcome, now_ms, to_i64};
+use super::{NewPlace, Store, StoreError, UpsertOutcome, dispatch};
 
 impl Store {
     /// Applies one batch of job `job_id` in one transaction: upserts `places` (with their
@@ -22,52 +21,9 @@ impl Store {
         errors: &[(usize, String)],
         next_line: usize,
     ) -> Result<Vec<(i64, UpsertOutcome)>, StoreError> {
-        let next_line = to_i64(next_line, "next_line")?;
-        let now = now_ms();
-        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
-        let previous: Option<(i64,)> =
-            sqlx::query_as("SELECT next_line FROM import_jobs WHERE id = ?")
-                .bind(job_id)
-                .fetch_optional(&mut *tx)
-                .await?;
-        let Some((previous,)) = previous else {
-            return Err(StoreError::not_found(format!("job {job_id}")));
-        };
-
-        let mut outcomes = Vec::with_capacity(places.len());
-        let mut newly_done: i64 = 0;
-        for (line, place) in places {
-            let line = to_i64(*line, "line")?;
-            let result = upsert_in(&mut tx, place, now).await.map_err(|e| match e {
-                StoreError::Invalid(msg) => StoreError::Invalid(format!("line {line}: {msg}")),
-                other => other,
-            })?;
-            outcomes.push(result);
-            if line > previous {
-                newly_done += 1;
-            }
-        }
-        for (line, message) in errors {
-            sqlx::query(
-                "INSERT OR REPLACE INTO import_errors (job_id, line, message) VALUES (?, ?, ?)",
-            )
-            .bind(job_id)
-            .bind(to_i64(*line, "line")?)
-            .bind(message)
-            .execute(&mut *tx)
-            .await?;
-        }
-        sqlx::query(
-            "UPDATE import_jobs SET done = done + ?1, \
-             failed = (SELECT COUNT(*) FROM import_errors WHERE job_id = ?3), \
-             next_line = MAX(next_line, ?2) WHERE id = ?3",
+        dispatch!(
+            self,
+            upsert_places_for_job(job_id, places, errors, next_line)
         )
-        .bind(newly_done)
-        .bind(next_line)
-        .bind(job_id)
-        .execute(&mut *tx)
-        .await?;
-        tx.commit().await?;
-        Ok(outcomes)
     }
 }

@@ -1,12 +1,10 @@
 //! What the in-memory search index is rebuilt from at start-up.
 
-use futures_util::TryStreamExt as _;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
-use sqlx::Row as _;
 
-use super::{Store, StoreError, parse_json_as, vector};
+use super::{Store, StoreError, dispatch};
 
 /// One place as the search index needs it. `G` is the graph's type: a `serde_json::Value`
 /// by default, or the caller's own graph type via [`Store::index_rows_as`].
@@ -48,37 +46,12 @@ impl Store {
     /// building `Value` trees, whose every object key is a separate allocation.
     ///
     /// One query (a LEFT JOIN on the embeddings primary key), streamed so rows are decoded
-    /// while SQLite reads on, with columns decoded from the row's own buffers (no copies).
+    /// while the database reads on, with columns decoded from the row's own buffers (no copies).
     pub async fn index_rows_as<G: DeserializeOwned>(
         &self,
         model_id: &str,
     ) -> Result<Vec<IndexRow<G>>, StoreError> {
-        let mut rows = sqlx::query(
-            "SELECT p.id, p.traversal, p.key, p.lat, p.lon, p.graph_json, e.vector \
-             FROM places p LEFT JOIN embeddings e ON e.place_id = p.id AND e.model_id = ? \
-             ORDER BY p.id",
-        )
-        .bind(model_id)
-        .fetch(&self.reader);
-        let mut out = Vec::new();
-        while let Some(row) = rows.try_next().await? {
-            let id: i64 = row.try_get(0)?;
-            let graph: &str = row.try_get(5)?;
-            let blob: Option<&[u8]> = row.try_get(6)?;
-            let embedding = blob
-                .map(|b| vector::decode(b, || format!("embedding of place {id} ({model_id})")))
-                .transpose()?;
-            out.push(IndexRow {
-                id,
-                traversal: row.try_get(1)?,
-                key: row.try_get(2)?,
-                lat: row.try_get(3)?,
-                lon: row.try_get(4)?,
-                graph: parse_json_as(graph, || format!("place {id} graph"))?,
-                embedding,
-            });
-        }
-        Ok(out)
+        dispatch!(self, index_rows_as(model_id))
     }
 }
 
@@ -96,25 +69,6 @@ impl Store {
     pub async fn frame_graphs_as<G: DeserializeOwned>(
         &self,
     ) -> Result<Vec<PlaceViews<G>>, StoreError> {
-        let mut rows =
-            sqlx::query("SELECT place_id, graph_json FROM frames ORDER BY place_id, idx")
-                .fetch(&self.reader);
-        let mut out: Vec<PlaceViews<G>> = Vec::new();
-        while let Some(row) = rows.try_next().await? {
-            let place_id: i64 = row.try_get(0)?;
-            let graph: &str = row.try_get(1)?;
-            let parsed = serde_json::from_str::<G>(graph).ok();
-            match out.last_mut() {
-                Some(last) if last.place_id == place_id => match (&mut last.frames, parsed) {
-                    (Some(frames), Some(g)) => frames.push(g),
-                    (frames, _) => *frames = None,
-                },
-                _ => out.push(PlaceViews {
-                    place_id,
-                    frames: parsed.map(|g| vec![g]),
-                }),
-            }
-        }
-        Ok(out)
+        dispatch!(self, frame_graphs_as())
     }
 }

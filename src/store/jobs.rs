@@ -5,7 +5,7 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
-use super::{Store, StoreError, now_ms};
+use super::{Store, StoreError, dispatch};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -96,7 +96,7 @@ pub struct JobLineError {
 }
 
 #[derive(sqlx::FromRow)]
-struct JobRow {
+pub(super) struct JobRow {
     id: String,
     status: String,
     traversal: Option<String>,
@@ -136,36 +136,18 @@ impl TryFrom<JobRow> for Job {
     }
 }
 
-const JOB_COLUMNS: &str = "id, status, traversal, source_path, total, done, failed, next_line, \
+pub(super) const JOB_COLUMNS: &str = "id, status, traversal, source_path, total, done, failed, next_line, \
                            created_at, started_at, finished_at, error";
 
 impl Store {
     /// Records a new queued job with a fresh UUID v4 id.
     pub async fn create_job(&self, job: &NewJob) -> Result<Job, StoreError> {
         let id = uuid::Uuid::new_v4().to_string();
-        let row: JobRow = sqlx::query_as(&format!(
-            "INSERT INTO import_jobs (id, status, traversal, source_path, total, created_at) \
-             VALUES (?, ?, ?, ?, ?, ?) RETURNING {JOB_COLUMNS}"
-        ))
-        .bind(&id)
-        .bind(JobStatus::Queued.as_str())
-        .bind(&job.traversal)
-        .bind(&job.source_path)
-        .bind(job.total)
-        .bind(now_ms())
-        .fetch_one(&self.writer)
-        .await?;
-        row.try_into()
+        dispatch!(self, create_job(&id, job))
     }
 
     pub async fn get_job(&self, id: &str) -> Result<Option<Job>, StoreError> {
-        let row: Option<JobRow> = sqlx::query_as(&format!(
-            "SELECT {JOB_COLUMNS} FROM import_jobs WHERE id = ?"
-        ))
-        .bind(id)
-        .fetch_optional(&self.reader)
-        .await?;
-        row.map(Job::try_from).transpose()
+        dispatch!(self, get_job(id))
     }
 
     /// A page of a job's line errors, in line order.
@@ -175,20 +157,7 @@ impl Store {
         limit: u32,
         offset: u64,
     ) -> Result<Vec<JobLineError>, StoreError> {
-        let offset = i64::try_from(offset).unwrap_or(i64::MAX);
-        let rows: Vec<(i64, String)> = sqlx::query_as(
-            "SELECT line, message FROM import_errors WHERE job_id = ? \
-             ORDER BY line LIMIT ? OFFSET ?",
-        )
-        .bind(id)
-        .bind(i64::from(limit))
-        .bind(offset)
-        .fetch_all(&self.reader)
-        .await?;
-        Ok(rows
-            .into_iter()
-            .map(|(line, message)| JobLineError { line, message })
-            .collect())
+        dispatch!(self, job_errors(id, limit, offset))
     }
 
     /// Moves a job to `status`, stamping `started_at` on the first `Running` and
@@ -202,34 +171,14 @@ impl Store {
         status: JobStatus,
         error: Option<&str>,
     ) -> Result<Job, StoreError> {
-        let now = now_ms();
-        let row: Option<JobRow> = sqlx::query_as(&format!(
-            "UPDATE import_jobs SET status = ?1, error = ?2, \
-             started_at = CASE WHEN ?1 = 'running' THEN COALESCE(started_at, ?3) \
-                               ELSE started_at END, \
-             finished_at = CASE WHEN ?4 THEN ?3 ELSE finished_at END \
-             WHERE id = ?5 AND status IN ('queued', 'running') RETURNING {JOB_COLUMNS}"
-        ))
-        .bind(status.as_str())
-        .bind(error)
-        .bind(now)
-        .bind(status.is_terminal())
-        .bind(id)
-        .fetch_optional(&self.writer)
-        .await?;
-        match row {
-            Some(row) => row.try_into(),
-            None => self.require_job(id).await,
+        match dispatch!(self, set_job_status(id, status, error))? {
+            Some(job) => Ok(job),
+            None => dispatch!(self, require_job(id)),
         }
     }
 
     pub async fn set_job_total(&self, id: &str, total: i64) -> Result<(), StoreError> {
-        let result = sqlx::query("UPDATE import_jobs SET total = ? WHERE id = ?")
-            .bind(total)
-            .bind(id)
-            .execute(&self.writer)
-            .await?;
-        if result.rows_affected() == 0 {
+        if !dispatch!(self, set_job_total(id, total))? {
             return Err(StoreError::not_found(format!("job {id}")));
         }
         Ok(())
@@ -237,13 +186,7 @@ impl Store {
 
     /// Queued and running jobs, oldest first: what to resume at start-up.
     pub async fn unfinished_jobs(&self) -> Result<Vec<Job>, StoreError> {
-        let rows: Vec<JobRow> = sqlx::query_as(&format!(
-            "SELECT {JOB_COLUMNS} FROM import_jobs WHERE status IN ('queued', 'running') \
-             ORDER BY created_at, rowid"
-        ))
-        .fetch_all(&self.reader)
-        .await?;
-        rows.into_iter().map(Job::try_from).collect()
+        dispatch!(self, unfinished_jobs())
     }
 
     /// Cancels a queued or running job; a finished one is returned unchanged. `None` if
@@ -254,18 +197,5 @@ impl Store {
             Err(StoreError::NotFound { .. }) => Ok(None),
             Err(e) => Err(e),
         }
-    }
-
-    /// The job, read on the writer so it reflects the write just made.
-    async fn require_job(&self, id: &str) -> Result<Job, StoreError> {
-        let row: Option<JobRow> = sqlx::query_as(&format!(
-            "SELECT {JOB_COLUMNS} FROM import_jobs WHERE id = ?"
-        ))
-        .bind(id)
-        .fetch_optional(&self.writer)
-        .await?;
-        row.map(Job::try_from)
-            .transpose()?
-            .ok_or_else(|| StoreError::not_found(format!("job {id}")))
     }
 }

@@ -10,9 +10,9 @@ use std::f64::consts::PI;
 
 use serde::{Deserialize, Serialize};
 
-use super::{Store, StoreError};
+use super::{Store, StoreError, dispatch};
+use crate::geo::EARTH_RADIUS_M;
 use crate::geo::Location;
-use crate::geo::{EARTH_RADIUS_M, haversine_m};
 
 /// Which places to list.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -49,82 +49,18 @@ pub struct PlacePage {
 }
 
 /// Rows fetched per round trip when the radius filter may discard some.
-const SCAN_BATCH: i64 = 512;
+pub(super) const SCAN_BATCH: i64 = 512;
 
-type SummaryRow = (i64, String, String, f64, f64, i64, i64, i64);
+pub(super) type SummaryRow = (i64, String, String, f64, f64, i64, i64, i64);
 
 impl Store {
     pub async fn list_places(&self, filter: &PlaceFilter) -> Result<PlacePage, StoreError> {
-        let radius = radius_filter(filter)?;
-        if filter.limit == 0 {
-            return Err(StoreError::Invalid("limit must be at least 1".into()));
-        }
-        let limit = usize::try_from(filter.limit).unwrap_or(usize::MAX);
-        let bbox = radius.map(|(centre, r)| BoundingBox::around(centre, r));
-        let sql = select_sql(filter.traversal.is_some(), bbox.as_ref());
-        // One more than a page tells whether another page exists.
-        let wanted = limit.saturating_add(1);
-        let mut batch = i64::from(filter.limit) + 1;
-        if radius.is_some() {
-            batch = batch.max(SCAN_BATCH);
-        }
-
-        let mut places = Vec::new();
-        let mut scanned_to = filter.cursor.unwrap_or(i64::MIN);
-        let mut conn = self.reader.acquire().await?;
-        'scan: loop {
-            let mut query = sqlx::query_as::<_, SummaryRow>(&sql).bind(scanned_to);
-            if let Some(traversal) = &filter.traversal {
-                query = query.bind(traversal);
-            }
-            if let Some(bbox) = &bbox {
-                query = query.bind(bbox.lat_min).bind(bbox.lat_max);
-                if let Some((lo, hi)) = bbox.lon {
-                    query = query.bind(lo).bind(hi);
-                }
-            }
-            let rows = query.bind(batch).fetch_all(&mut *conn).await?;
-            let exhausted = i64::try_from(rows.len()).unwrap_or(i64::MAX) < batch;
-            for (id, traversal, key, lat, lon, nodes, edges, updated_at) in rows {
-                scanned_to = id;
-                if let Some((centre, r)) = radius
-                    && haversine_m(centre, Location { lat, lon }) > r
-                {
-                    continue;
-                }
-                places.push(PlaceSummary {
-                    id,
-                    traversal,
-                    key,
-                    lat,
-                    lon,
-                    nodes,
-                    edges,
-                    updated_at,
-                });
-                if places.len() == wanted {
-                    break 'scan;
-                }
-            }
-            if exhausted {
-                break;
-            }
-        }
-        let next_cursor = if places.len() > limit {
-            places.truncate(limit);
-            places.last().map(|p| p.id)
-        } else {
-            None
-        };
-        Ok(PlacePage {
-            places,
-            next_cursor,
-        })
+        dispatch!(self, list_places(filter))
     }
 }
 
 /// The validated `(centre, radius)` of the filter, if it has one.
-fn radius_filter(filter: &PlaceFilter) -> Result<Option<(Location, f64)>, StoreError> {
+pub(super) fn radius_filter(filter: &PlaceFilter) -> Result<Option<(Location, f64)>, StoreError> {
     match (filter.near, filter.radius_m) {
         (None, None) => Ok(None),
         (Some((lat, lon)), Some(r)) => {
@@ -145,41 +81,49 @@ fn radius_filter(filter: &PlaceFilter) -> Result<Option<(Location, f64)>, StoreE
     }
 }
 
-/// Binds, in order: cursor, [traversal], [lat_min, lat_max, [lon bounds]], batch size.
-fn select_sql(by_traversal: bool, bbox: Option<&BoundingBox>) -> String {
-    let mut sql = String::from(
-        "SELECT id, traversal, key, lat, lon, node_count, edge_count, updated_at \
-         FROM places WHERE id > ?",
-    );
-    if by_traversal {
-        sql.push_str(" AND traversal = ?");
-    }
-    if let Some(bbox) = bbox {
-        sql.push_str(" AND lat BETWEEN ? AND ?");
-        match bbox.lon {
-            Some(_) if bbox.wraps => sql.push_str(" AND (lon >= ? OR lon <= ?)"),
-            Some(_) => sql.push_str(" AND lon BETWEEN ? AND ?"),
-            None => {}
-        }
-    }
-    sql.push_str(" ORDER BY id LIMIT ?");
-    sql
-}
-
 /// A lat/lon box containing every point within a great-circle radius (Matuschek's method),
 /// slightly enlarged so rounding never excludes a point the exact distance would include.
 #[derive(Debug, Clone, PartialEq)]
-struct BoundingBox {
-    lat_min: f64,
-    lat_max: f64,
+pub(super) struct BoundingBox {
+    pub(super) lat_min: f64,
+    pub(super) lat_max: f64,
     /// `None` when the circle covers a pole (all longitudes); otherwise `(lo, hi)`, read as
     /// `lon >= lo OR lon <= hi` when `wraps` (the circle crosses the antimeridian).
-    lon: Option<(f64, f64)>,
+    pub(super) lon: Option<(f64, f64)>,
     wraps: bool,
 }
 
 impl BoundingBox {
-    fn around(centre: Location, radius_m: f64) -> Self {
+    /// The page's statement. Binds, in order: cursor, [traversal], [lat_min, lat_max, [lon
+    /// bounds]], batch size.
+    pub(super) fn select_sql(by_traversal: bool, bbox: Option<&BoundingBox>) -> String {
+        let mut n = 1;
+        let mut next = || {
+            n += 1;
+            format!("${n}")
+        };
+        let mut sql = String::from(
+            "SELECT id, traversal, key, lat, lon, node_count, edge_count, updated_at \
+             FROM places WHERE id > $1",
+        );
+        if by_traversal {
+            sql.push_str(&format!(" AND traversal = {}", next()));
+        }
+        if let Some(bbox) = bbox {
+            sql.push_str(&format!(" AND lat BETWEEN {} AND {}", next(), next()));
+            match bbox.lon {
+                Some(_) if bbox.wraps => {
+                    sql.push_str(&format!(" AND (lon >= {} OR lon <= {})", next(), next()));
+                }
+                Some(_) => sql.push_str(&format!(" AND lon BETWEEN {} AND {}", next(), next())),
+                None => {}
+            }
+        }
+        sql.push_str(&format!(" ORDER BY id LIMIT {}", next()));
+        sql
+    }
+
+    pub(super) fn around(centre: Location, radius_m: f64) -> Self {
         const MARGIN: f64 = 1.0 + 1e-6;
         const SLACK_DEG: f64 = 1e-9;
         let angle = radius_m / EARTH_RADIUS_M * MARGIN;
@@ -274,6 +218,20 @@ mod tests {
         assert!(!contains(&b, loc(10.0, 0.0)));
         let p = BoundingBox::around(loc(89.99, 0.0), 10_000.0);
         assert_eq!(p.lon, None);
+    }
+
+    #[test]
+    fn the_page_statement_numbers_its_parameters_in_bind_order() {
+        let wrapping = BoundingBox::around(loc(10.0, 179.999), 10_000.0);
+        assert_eq!(
+            BoundingBox::select_sql(true, Some(&wrapping)),
+            "SELECT id, traversal, key, lat, lon, node_count, edge_count, updated_at \
+             FROM places WHERE id > $1 AND traversal = $2 AND lat BETWEEN $3 AND $4 \
+             AND (lon >= $5 OR lon <= $6) ORDER BY id LIMIT $7"
+        );
+        assert!(
+            BoundingBox::select_sql(false, None).ends_with("WHERE id > $1 ORDER BY id LIMIT $2")
+        );
     }
 
     #[test]

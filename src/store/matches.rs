@@ -11,7 +11,7 @@ use std::sync::Arc;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use super::{JsonText, Store, StoreError, now_ms, parse_json};
+use super::{JsonText, Store, StoreError, dispatch};
 
 /// How long a kept place graph outlives the last match known to use it. Its `used_at` is
 /// refreshed only when the writer passes it again (at least every half of this while matches
@@ -81,191 +81,36 @@ impl Store {
         queries: &[(&NewQuery, &[NewMatch])],
         graphs: &[MatchGraph],
     ) -> Result<(), StoreError> {
-        match self.put_query_batch_bulk(queries, graphs).await {
+        match dispatch!(self, put_query_batch_bulk(queries, graphs)) {
             // The multi-row statements cannot say which id was reused: the row by row
             // transaction names it (the failed one stored nothing).
             Err(StoreError::Sqlx(sqlx::Error::Database(db))) if db.is_unique_violation() => {
-                self.put_query_batch_rows(queries, graphs).await
+                dispatch!(self, put_query_batch_rows(queries, graphs))
             }
             other => other,
         }
     }
 
-    /// [`Self::put_query_batch`] in a few multi-row `INSERT`s: each statement is a round
-    /// trip to the writer connection's thread, and one per query and per match made the
-    /// match writer a visible part of a query's CPU.
-    async fn put_query_batch_bulk(
-        &self,
-        queries: &[(&NewQuery, &[NewMatch])],
-        graphs: &[MatchGraph],
-    ) -> Result<(), StoreError> {
-        let now = now_ms();
-        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
-        insert_graphs(&mut tx, graphs, now).await?;
-        let query_rows: Vec<&NewQuery> = queries.iter().map(|(q, _)| *q).collect();
-        for chunk in row_chunks(&query_rows) {
-            let mut insert = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
-                "INSERT INTO queries (id, created_at, request_json, query_graph_json) ",
-            );
-            insert.push_values(chunk, |mut row, query| {
-                row.push_bind(&query.id)
-                    .push_bind(now)
-                    .push_bind(query.request_json.as_str())
-                    .push_bind(query.query_graph.as_str());
-            });
-            insert.build().execute(&mut *tx).await?;
-        }
-        let match_rows: Vec<(&str, &NewMatch)> = queries
-            .iter()
-            .flat_map(|(q, ms)| ms.iter().map(|m| (q.id.as_str(), m)))
-            .collect();
-        for chunk in row_chunks(&match_rows) {
-            let mut insert = sqlx::QueryBuilder::<sqlx::Sqlite>::new(
-                "INSERT INTO matches (id, query_id, place_id, rank, explanation_json, \
-                 graph_hash, created_at) ",
-            );
-            insert.push_values(chunk, |mut row, (query_id, m)| {
-                row.push_bind(&m.id)
-                    .push_bind(*query_id)
-                    .push_bind(m.place_id)
-                    .push_bind(m.rank)
-                    .push_bind(m.explanation.as_str())
-                    .push_bind(&m.graph_hash)
-                    .push_bind(now);
-            });
-            insert.build().execute(&mut *tx).await?;
-        }
-        tx.commit().await?;
-        Ok(())
-    }
-
-    /// [`Self::put_query_batch`] one row per statement, naming a reused id.
-    async fn put_query_batch_rows(
-        &self,
-        queries: &[(&NewQuery, &[NewMatch])],
-        graphs: &[MatchGraph],
-    ) -> Result<(), StoreError> {
-        let now = now_ms();
-        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
-        insert_graphs(&mut tx, graphs, now).await?;
-        for (query, matches) in queries {
-            sqlx::query(
-                "INSERT INTO queries (id, created_at, request_json, query_graph_json) \
-                 VALUES (?, ?, ?, ?)",
-            )
-            .bind(&query.id)
-            .bind(now)
-            .bind(query.request_json.as_str())
-            .bind(query.query_graph.as_str())
-            .execute(&mut *tx)
-            .await
-            .map_err(|e| StoreError::conflict_or(e, || format!("query {}", query.id)))?;
-            for m in *matches {
-                sqlx::query(
-                    "INSERT INTO matches (id, query_id, place_id, rank, explanation_json, \
-                     graph_hash, created_at) VALUES (?, ?, ?, ?, ?, ?, ?)",
-                )
-                .bind(&m.id)
-                .bind(&query.id)
-                .bind(m.place_id)
-                .bind(m.rank)
-                .bind(m.explanation.as_str())
-                .bind(&m.graph_hash)
-                .bind(now)
-                .execute(&mut *tx)
-                .await
-                .map_err(|e| StoreError::conflict_or(e, || format!("match {}", m.id)))?;
-            }
-        }
-        tx.commit().await?;
-        Ok(())
-    }
-
+    /// The queries and matches that `GET /explain` reads back.
     pub async fn get_match(&self, match_id: &str) -> Result<Option<StoredMatch>, StoreError> {
-        type Row = (
-            String,
-            String,
-            i64,
-            i64,
-            String,
-            String,
-            Option<String>,
-            Option<String>,
-            i64,
-        );
-        let row: Option<Row> = sqlx::query_as(
-            "SELECT m.id, m.query_id, m.place_id, m.rank, m.explanation_json, \
-             q.query_graph_json, m.graph_hash, g.graph_json, m.created_at \
-             FROM matches m JOIN queries q ON q.id = m.query_id \
-             LEFT JOIN match_graphs g ON g.content_hash = m.graph_hash WHERE m.id = ?",
-        )
-        .bind(match_id)
-        .fetch_optional(&self.reader)
-        .await?;
-        let Some((
-            id,
-            query_id,
-            place_id,
-            rank,
-            explanation,
-            query_graph,
-            graph_hash,
-            place_graph,
-            created_at,
-        )) = row
-        else {
-            return Ok(None);
-        };
-        let place_graph = match place_graph {
-            Some(text) => Some(parse_json(&text, || format!("match {id} place graph"))?),
-            None => None,
-        };
-        Ok(Some(StoredMatch {
-            explanation: parse_json(&explanation, || format!("match {id} explanation"))?,
-            query_graph: parse_json(&query_graph, || format!("query {query_id} graph"))?,
-            id,
-            query_id,
-            place_id,
-            rank,
-            graph_hash,
-            place_graph,
-            created_at,
-        }))
+        dispatch!(self, get_match(match_id))
     }
 
     /// Deletes queries created before `older_than_ms` (unix ms) with their matches, and the
     /// place graphs no match has used since [`MATCH_GRAPH_SLACK_MS`] before that; returns
     /// the number of matches deleted.
     pub async fn prune_matches(&self, older_than_ms: i64) -> Result<u64, StoreError> {
-        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
-        let (n,): (i64,) = sqlx::query_as(
-            "SELECT COUNT(*) FROM matches m JOIN queries q ON q.id = m.query_id \
-             WHERE q.created_at < ?",
-        )
-        .bind(older_than_ms)
-        .fetch_one(&mut *tx)
-        .await?;
-        sqlx::query("DELETE FROM queries WHERE created_at < ?")
-            .bind(older_than_ms)
-            .execute(&mut *tx)
-            .await?;
-        // Not "no match refers to it": that needs an index on the matches' hashes, whose
-        // random inserts were most of the writer's I/O (migration 0003).
-        sqlx::query("DELETE FROM match_graphs WHERE used_at < ?")
-            .bind(older_than_ms.saturating_sub(MATCH_GRAPH_SLACK_MS))
-            .execute(&mut *tx)
-            .await?;
-        tx.commit().await?;
-        Ok(u64::try_from(n).unwrap_or(0))
+        dispatch!(self, prune_matches(older_than_ms))
     }
 }
 
 /// Rows per multi-row `INSERT`, largest first. A batch is cut greedily into these sizes, so
 /// that the statements have few shapes (each one prepared statement in the connection's
-/// cache) and stay far below SQLite's limit of bound parameters (32766; 7 per match row).
+/// cache) and stay far below the limits of bound parameters (SQLite 32766, PostgreSQL
+/// 65535; 7 per match row).
 const ROW_CHUNKS: [usize; 4] = [64, 16, 4, 1];
 
-fn row_chunks<T>(rows: &[T]) -> Vec<&[T]> {
+pub(super) fn row_chunks<T>(rows: &[T]) -> Vec<&[T]> {
     let mut out = Vec::new();
     let mut rest = rows;
     while !rest.is_empty() {
@@ -279,28 +124,6 @@ fn row_chunks<T>(rows: &[T]) -> Vec<&[T]> {
         rest = tail;
     }
     out
-}
-
-/// The place graphs of matches, each kept once (`INSERT OR IGNORE`).
-async fn insert_graphs(
-    conn: &mut sqlx::SqliteConnection,
-    graphs: &[MatchGraph],
-    now: i64,
-) -> Result<(), StoreError> {
-    for g in graphs {
-        sqlx::query(
-            "INSERT INTO match_graphs (content_hash, graph_json, created_at, used_at) \
-             VALUES (?, ?, ?, ?) \
-             ON CONFLICT (content_hash) DO UPDATE SET used_at = MAX(used_at, excluded.used_at)",
-        )
-        .bind(&g.content_hash)
-        .bind(&*g.graph_json)
-        .bind(now)
-        .bind(now)
-        .execute(&mut *conn)
-        .await?;
-    }
-    Ok(())
 }
 
 #[cfg(test)]

@@ -1,13 +1,18 @@
 //! The service's persistence layer: places, their frames and embeddings, caches, import
-//! jobs and explained matches, in one SQLite file (`data_dir/t2g.sqlite`) via sqlx.
+//! jobs and explained matches, via sqlx, in one of two databases:
 //!
-//! SQLite allows one writer at a time, and a deferred transaction that reads and then
-//! writes fails with "database is locked" however long the busy timeout is. So every write
-//! goes through a single-connection writer pool (callers queue for it instead of racing for
-//! the file lock) and starts with `BEGIN IMMEDIATE`; reads use a separate pool of read-only
-//! connections, which WAL mode lets run alongside the writer.
+//! - **SQLite** (the default): one file, `data_dir/t2g.sqlite`. SQLite allows one writer at
+//!   a time, and a deferred transaction that reads and then writes fails with "database is
+//!   locked" however long the busy timeout is. So every write goes through a
+//!   single-connection writer pool (callers queue for it instead of racing for the file
+//!   lock) and starts with `BEGIN IMMEDIATE`; reads use a separate pool of read-only
+//!   connections, which WAL mode lets run alongside the writer.
+//! - **PostgreSQL** (`store.url = "postgres://…"`), shared by several replicas: a small
+//!   write pool and a read pool on the same server.
 //!
-//! Each concern has its own file, each adding an `impl Store` block.
+//! Each concern has its own file, each adding an `impl Store` block that says what the store
+//! does; the SQL itself is in `sql/`, written once and compiled for each backend (see
+//! [`backends`]), with the few differences of dialect in [`Dialect`].
 
 mod caption_cache;
 mod connect;
@@ -22,13 +27,13 @@ mod listing;
 mod matches;
 mod phrase_cache;
 mod places;
+mod url;
 pub mod vector;
 
 use std::path::{Path, PathBuf};
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
-use sqlx::SqlitePool;
 
 pub use caption_cache::CaptionKey;
 pub use connect::DB_FILE_NAME;
@@ -39,20 +44,26 @@ pub use json_text::JsonText;
 pub use listing::{PlaceFilter, PlacePage, PlaceSummary};
 pub use matches::{MATCH_GRAPH_SLACK_MS, MatchGraph, NewMatch, NewQuery, StoredMatch};
 pub use places::{FrameKind, NewFrame, NewPlace, StoredFrame, StoredPlace, UpsertOutcome};
+pub use url::DatabaseUrl;
 
 /// The `[store]` configuration section.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct StoreConfig {
-    /// How long a statement waits for a lock held by another connection (or process).
+    /// Where the data lives: unset for SQLite in `server.data_dir`, or `postgres://…` for a
+    /// PostgreSQL shared by several replicas. Its password never reaches logs or `Debug`.
+    pub url: Option<DatabaseUrl>,
+    /// SQLite: how long a statement waits for a lock held by another connection (or
+    /// process). PostgreSQL: the `statement_timeout` and `lock_timeout` of every connection.
     pub busy_timeout_ms: u64,
-    /// Size of the read-only connection pool.
+    /// The size of the read pool (SQLite: read-only connections to the file).
     pub read_connections: u32,
 }
 
 impl Default for StoreConfig {
     fn default() -> Self {
         Self {
+            url: None,
             busy_timeout_ms: 5000,
             read_connections: 4,
         }
@@ -62,53 +73,212 @@ impl Default for StoreConfig {
 /// A handle on the database; cheap to clone (the pools are shared).
 #[derive(Debug, Clone)]
 pub struct Store {
-    /// Exactly one connection: serialises all writes of this process.
-    writer: SqlitePool,
-    /// Read-only connections (`SQLITE_OPEN_READONLY`), so a read path can never write.
-    reader: SqlitePool,
+    backend: Backend,
     data_dir: PathBuf,
 }
 
+/// The pools of one database.
+#[derive(Debug, Clone)]
+enum Backend {
+    Sqlite(Pools<sqlx::Sqlite>),
+    Postgres(Pools<sqlx::Postgres>),
+}
+
+/// Where writes and reads go. On SQLite the writer is exactly one connection (it serialises
+/// all writes of this process) and the readers are read-only (`SQLITE_OPEN_READONLY`), so a
+/// read path can never write.
+#[derive(Debug)]
+struct Pools<DB: sqlx::Database> {
+    writer: sqlx::Pool<DB>,
+    reader: sqlx::Pool<DB>,
+}
+
+// Not derived: that would ask `DB: Clone`, which the database markers are not.
+impl<DB: sqlx::Database> Clone for Pools<DB> {
+    fn clone(&self) -> Self {
+        Self {
+            writer: self.writer.clone(),
+            reader: self.reader.clone(),
+        }
+    }
+}
+
+/// What the SQL of the two backends does not share.
+struct Dialect {
+    /// Starts a write transaction.
+    begin_write: &'static str,
+    /// The larger of two values (`MAX(a, b)` is an aggregate in PostgreSQL).
+    greatest: &'static str,
+    /// Orders jobs created in the same millisecond as they were created.
+    job_order: &'static str,
+}
+
+/// Calls the backend's function `name` with the store's pools and the arguments, and awaits
+/// it: `dispatch!(self, upsert_place(place))`.
+macro_rules! dispatch {
+    ($store:expr, $name:ident($($arg:expr),* $(,)?)) => {
+        match &$store.backend {
+            $crate::store::Backend::Sqlite(pools) => {
+                $crate::store::backends::sqlite::$name(pools, $($arg),*).await
+            }
+            $crate::store::Backend::Postgres(pools) => {
+                $crate::store::backends::postgres::$name(pools, $($arg),*).await
+            }
+        }
+    };
+}
+use dispatch;
+
+/// The SQL of `sql/`, compiled once per backend: `Db` is the backend's sqlx database, and
+/// `DIALECT` what its SQL does differently. The statements use `$N` placeholders, which both
+/// drivers read.
+mod backends {
+    macro_rules! backend {
+        ($name:ident, $db:ty, $dialect:expr) => {
+            pub(super) mod $name {
+                #![allow(clippy::too_many_arguments)]
+                use std::collections::HashMap;
+
+                use futures_util::TryStreamExt as _;
+                use serde::de::DeserializeOwned;
+                use serde_json::Value;
+                use sqlx::Row as _;
+
+                use crate::geo::{Location, haversine_m};
+                use crate::store::hash::content_hash;
+                use crate::store::jobs::{JOB_COLUMNS, JobRow};
+                use crate::store::listing::{BoundingBox, SCAN_BATCH, SummaryRow, radius_filter};
+                use crate::store::matches::{MATCH_GRAPH_SLACK_MS, row_chunks};
+                use crate::store::places::{count_items, hashed_content, validate};
+                use crate::store::*;
+
+                type Db = $db;
+                type Conn = <Db as sqlx::Database>::Connection;
+                type P = Pools<Db>;
+                const DIALECT: Dialect = $dialect;
+
+                include!("sql/places.rs");
+                include!("sql/import.rs");
+                include!("sql/index.rs");
+                include!("sql/embeddings.rs");
+                include!("sql/jobs.rs");
+                include!("sql/matches.rs");
+                include!("sql/caches.rs");
+                include!("sql/listing.rs");
+            }
+        };
+    }
+
+    backend!(
+        sqlite,
+        sqlx::Sqlite,
+        crate::store::Dialect {
+            begin_write: "BEGIN IMMEDIATE",
+            greatest: "MAX",
+            job_order: "created_at, rowid",
+        }
+    );
+    backend!(
+        postgres,
+        sqlx::Postgres,
+        crate::store::Dialect {
+            begin_write: "BEGIN",
+            greatest: "GREATEST",
+            job_order: "created_at, seq",
+        }
+    );
+}
+
 impl Store {
-    /// Opens (creating if needed) `data_dir/t2g.sqlite` and applies pending migrations.
+    /// Opens (creating if needed) the database of `config.url`, or `data_dir/t2g.sqlite`
+    /// without one, and applies pending migrations. `data_dir` also holds spooled uploads.
     pub async fn open(data_dir: &Path, config: &StoreConfig) -> Result<Store, StoreError> {
-        let (writer, reader) = connect::open_pools(data_dir, config).await?;
+        if config.read_connections == 0 {
+            return Err(StoreError::Invalid(
+                "store.read_connections must be at least 1".into(),
+            ));
+        }
+        std::fs::create_dir_all(data_dir).map_err(|source| StoreError::Io {
+            path: data_dir.to_path_buf(),
+            source,
+        })?;
+        let backend = match &config.url {
+            None => {
+                let (writer, reader) = connect::open_sqlite(data_dir, config).await?;
+                Backend::Sqlite(Pools { writer, reader })
+            }
+            Some(url) => {
+                let (writer, reader) = connect::open_postgres(url, config).await?;
+                Backend::Postgres(Pools { writer, reader })
+            }
+        };
         Ok(Store {
-            writer,
-            reader,
+            backend,
             data_dir: data_dir.to_path_buf(),
         })
     }
 
-    /// The directory holding the database (and spooled uploads).
+    /// The directory holding spooled uploads (and the SQLite database).
     pub fn data_dir(&self) -> &Path {
         &self.data_dir
     }
 
-    /// The database file.
-    pub fn db_path(&self) -> PathBuf {
-        self.data_dir.join(DB_FILE_NAME)
+    /// `"sqlite"` or `"postgres"`.
+    pub fn backend_name(&self) -> &'static str {
+        match self.backend {
+            Backend::Sqlite(_) => "sqlite",
+            Backend::Postgres(_) => "postgres",
+        }
     }
 
-    /// `PRAGMA integrity_check`: `"ok"` for a healthy file, otherwise the problems found, one
-    /// per line.
+    /// The SQLite database file, when the store is one.
+    pub fn db_path(&self) -> Option<PathBuf> {
+        matches!(self.backend, Backend::Sqlite(_)).then(|| self.data_dir.join(DB_FILE_NAME))
+    }
+
+    /// SQLite: `PRAGMA integrity_check`, `"ok"` for a healthy file, otherwise the problems
+    /// found, one per line. PostgreSQL checks itself: `"ok"` once it answers.
     pub async fn integrity_check(&self) -> Result<String, StoreError> {
-        let rows: Vec<(String,)> = sqlx::query_as("PRAGMA integrity_check")
-            .fetch_all(&self.reader)
-            .await?;
-        Ok(rows
-            .into_iter()
-            .map(|(line,)| line)
-            .collect::<Vec<_>>()
-            .join("\n"))
+        match &self.backend {
+            Backend::Sqlite(p) => {
+                let rows: Vec<(String,)> = sqlx::query_as("PRAGMA integrity_check")
+                    .fetch_all(&p.reader)
+                    .await?;
+                Ok(rows
+                    .into_iter()
+                    .map(|(line,)| line)
+                    .collect::<Vec<_>>()
+                    .join("\n"))
+            }
+            Backend::Postgres(p) => {
+                sqlx::query("SELECT 1").execute(&p.reader).await?;
+                Ok("ok".into())
+            }
+        }
     }
 
-    /// Closes both pools, waiting for in-flight statements. The writer closes last so its
-    /// final checkpoint folds the WAL back into the database file.
+    /// Closes both pools, waiting for in-flight statements. The writer closes last so that
+    /// SQLite's final checkpoint folds the WAL back into the database file.
     pub async fn close(&self) {
-        self.reader.close().await;
-        self.writer.close().await;
+        match &self.backend {
+            Backend::Sqlite(p) => {
+                p.reader.close().await;
+                p.writer.close().await;
+            }
+            Backend::Postgres(p) => {
+                p.reader.close().await;
+                p.writer.close().await;
+            }
+        }
     }
+}
+
+/// `$from, $from+1, …` for `n` parameters: an `IN (…)` list.
+fn placeholders(from: usize, n: usize) -> String {
+    (from..from + n)
+        .map(|i| format!("${i}"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// Now as unix milliseconds, the timestamp format of every table.
@@ -138,7 +308,7 @@ fn parse_json_as<T: serde::de::DeserializeOwned>(
     })
 }
 
-/// Converts a caller's count or line number to SQLite's integer type.
+/// Converts a caller's count or line number to the databases' integer type.
 fn to_i64(value: usize, what: &str) -> Result<i64, StoreError> {
     i64::try_from(value).map_err(|_| StoreError::Invalid(format!("{what} {value} is too large")))
 }

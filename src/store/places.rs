@@ -4,12 +4,12 @@
 use std::fmt;
 use std::str::FromStr;
 
+use std::collections::HashMap;
+
 use serde::{Deserialize, Serialize};
 use serde_json::{Value, json};
-use sqlx::SqliteConnection;
 
-use super::hash::content_hash;
-use super::{Store, StoreError, json_text, now_ms, parse_json, to_i64, vector};
+use super::{Store, StoreError, dispatch, to_i64};
 use crate::geo::Location;
 
 /// What a frame was given as; the graph is always stored, the rest is provenance.
@@ -131,18 +131,11 @@ impl Store {
         &self,
         place: &NewPlace,
     ) -> Result<(StoredPlace, UpsertOutcome), StoreError> {
-        let mut tx = self.writer.begin_with("BEGIN IMMEDIATE").await?;
-        let (id, outcome) = upsert_in(&mut tx, place, now_ms()).await?;
-        let stored = fetch_place(&mut tx, id)
-            .await?
-            .ok_or_else(|| StoreError::not_found(format!("place {id}")))?;
-        tx.commit().await?;
-        Ok((stored, outcome))
+        dispatch!(self, upsert_place(place))
     }
 
     pub async fn get_place(&self, id: i64) -> Result<Option<StoredPlace>, StoreError> {
-        let mut conn = self.reader.acquire().await?;
-        fetch_place(&mut conn, id).await
+        dispatch!(self, get_place(id))
     }
 
     pub async fn get_place_by_key(
@@ -150,60 +143,19 @@ impl Store {
         traversal: &str,
         key: &str,
     ) -> Result<Option<StoredPlace>, StoreError> {
-        let mut conn = self.reader.acquire().await?;
-        let id: Option<(i64,)> =
-            sqlx::query_as("SELECT id FROM places WHERE traversal = ? AND key = ?")
-                .bind(traversal)
-                .bind(key)
-                .fetch_optional(&mut *conn)
-                .await?;
-        match id {
-            Some((id,)) => fetch_place(&mut conn, id).await,
-            None => Ok(None),
-        }
+        dispatch!(self, get_place_by_key(traversal, key))
     }
 
     /// The merged graphs of `ids` (missing ids are left out), in one query: what a ranking
     /// needs to explain its hits.
-    pub async fn place_graphs(
-        &self,
-        ids: &[i64],
-    ) -> Result<std::collections::HashMap<i64, serde_json::Value>, StoreError> {
-        let mut out = std::collections::HashMap::with_capacity(ids.len());
-        for chunk in ids.chunks(500) {
-            let placeholders = vec!["?"; chunk.len()].join(",");
-            let sql = format!("SELECT id, graph_json FROM places WHERE id IN ({placeholders})");
-            let mut query = sqlx::query_as::<_, (i64, String)>(&sql);
-            for id in chunk {
-                query = query.bind(id);
-            }
-            for (id, json) in query.fetch_all(&self.reader).await? {
-                let value = serde_json::from_str(&json).map_err(|e| StoreError::Corrupt {
-                    what: format!("graph of place {id}: {e}"),
-                })?;
-                out.insert(id, value);
-            }
-        }
-        Ok(out)
+    pub async fn place_graphs(&self, ids: &[i64]) -> Result<HashMap<i64, Value>, StoreError> {
+        dispatch!(self, place_graphs(ids))
     }
 
     /// The content hash of each of `ids` (missing ids are left out): a cheap check whether
     /// a copy of a place graph is still current.
-    pub async fn place_hashes(
-        &self,
-        ids: &[i64],
-    ) -> Result<std::collections::HashMap<i64, String>, StoreError> {
-        let mut out = std::collections::HashMap::with_capacity(ids.len());
-        for chunk in ids.chunks(500) {
-            let placeholders = vec!["?"; chunk.len()].join(",");
-            let sql = format!("SELECT id, content_hash FROM places WHERE id IN ({placeholders})");
-            let mut query = sqlx::query_as::<_, (i64, String)>(&sql);
-            for id in chunk {
-                query = query.bind(id);
-            }
-            out.extend(query.fetch_all(&self.reader).await?);
-        }
-        Ok(out)
+    pub async fn place_hashes(&self, ids: &[i64]) -> Result<HashMap<i64, String>, StoreError> {
+        dispatch!(self, place_hashes(ids))
     }
 
     /// The content hash and the merged graph as stored (JSON text, not parsed) of each of
@@ -211,131 +163,22 @@ impl Store {
     pub async fn place_graph_texts(
         &self,
         ids: &[i64],
-    ) -> Result<std::collections::HashMap<i64, (String, String)>, StoreError> {
-        let mut out = std::collections::HashMap::with_capacity(ids.len());
-        for chunk in ids.chunks(500) {
-            let placeholders = vec!["?"; chunk.len()].join(",");
-            let sql = format!(
-                "SELECT id, content_hash, graph_json FROM places WHERE id IN ({placeholders})"
-            );
-            let mut query = sqlx::query_as::<_, (i64, String, String)>(&sql);
-            for id in chunk {
-                query = query.bind(id);
-            }
-            for (id, hash, json) in query.fetch_all(&self.reader).await? {
-                out.insert(id, (hash, json));
-            }
-        }
-        Ok(out)
+    ) -> Result<HashMap<i64, (String, String)>, StoreError> {
+        dispatch!(self, place_graph_texts(ids))
     }
 
     /// Deletes a place with its frames and embeddings; `false` if there was none.
     pub async fn delete_place(&self, id: i64) -> Result<bool, StoreError> {
-        let result = sqlx::query("DELETE FROM places WHERE id = ?")
-            .bind(id)
-            .execute(&self.writer)
-            .await?;
-        Ok(result.rows_affected() > 0)
+        dispatch!(self, delete_place(id))
     }
 
     pub async fn count_places(&self) -> Result<i64, StoreError> {
-        let (n,): (i64,) = sqlx::query_as("SELECT COUNT(*) FROM places")
-            .fetch_one(&self.reader)
-            .await?;
-        Ok(n)
+        dispatch!(self, count_places())
     }
-}
-
-/// The upsert itself, on a connection inside the caller's write transaction.
-pub(super) async fn upsert_in(
-    conn: &mut SqliteConnection,
-    place: &NewPlace,
-    now: i64,
-) -> Result<(i64, UpsertOutcome), StoreError> {
-    validate(place)?;
-    let hash = content_hash(&hashed_content(place));
-    let graph_json = json_text(&place.graph);
-    let stats_json = json_text(&place.stats);
-    let nodes = count_items(&place.graph, "nodes")?;
-    let edges = count_items(&place.graph, "edges")?;
-
-    sqlx::query("INSERT OR IGNORE INTO traversals (name, created_at) VALUES (?, ?)")
-        .bind(&place.traversal)
-        .bind(now)
-        .execute(&mut *conn)
-        .await?;
-    let existing: Option<(i64, String)> =
-        sqlx::query_as("SELECT id, content_hash FROM places WHERE traversal = ? AND key = ?")
-            .bind(&place.traversal)
-            .bind(&place.key)
-            .fetch_optional(&mut *conn)
-            .await?;
-
-    let (id, outcome) = match existing {
-        Some((id, old_hash)) if old_hash == hash => (id, UpsertOutcome::Unchanged),
-        Some((id, _)) => {
-            sqlx::query(
-                "UPDATE places SET lat = ?, lon = ?, graph_json = ?, stats_json = ?, \
-                 node_count = ?, edge_count = ?, content_hash = ?, updated_at = ? WHERE id = ?",
-            )
-            .bind(place.lat)
-            .bind(place.lon)
-            .bind(&graph_json)
-            .bind(&stats_json)
-            .bind(nodes)
-            .bind(edges)
-            .bind(&hash)
-            .bind(now)
-            .bind(id)
-            .execute(&mut *conn)
-            .await?;
-            for table in ["frames", "embeddings"] {
-                sqlx::query(&format!("DELETE FROM {table} WHERE place_id = ?"))
-                    .bind(id)
-                    .execute(&mut *conn)
-                    .await?;
-            }
-            insert_frames(conn, id, &place.frames).await?;
-            (id, UpsertOutcome::Updated)
-        }
-        None => {
-            let (id,): (i64,) = sqlx::query_as(
-                "INSERT INTO places (traversal, key, lat, lon, graph_json, stats_json, \
-                 node_count, edge_count, content_hash, created_at, updated_at) \
-                 VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?) RETURNING id",
-            )
-            .bind(&place.traversal)
-            .bind(&place.key)
-            .bind(place.lat)
-            .bind(place.lon)
-            .bind(&graph_json)
-            .bind(&stats_json)
-            .bind(nodes)
-            .bind(edges)
-            .bind(&hash)
-            .bind(now)
-            .bind(now)
-            .fetch_one(&mut *conn)
-            .await?;
-            insert_frames(conn, id, &place.frames).await?;
-            (id, UpsertOutcome::Inserted)
-        }
-    };
-    if let Some((model_id, vec)) = &place.embedding {
-        sqlx::query(
-            "INSERT OR REPLACE INTO embeddings (place_id, model_id, vector) VALUES (?, ?, ?)",
-        )
-        .bind(id)
-        .bind(model_id)
-        .bind(vector::encode(vec))
-        .execute(&mut *conn)
-        .await?;
-    }
-    Ok((id, outcome))
 }
 
 /// Rejects what the schema would reject anyway, with a message a client can act on.
-fn validate(place: &NewPlace) -> Result<(), StoreError> {
+pub(super) fn validate(place: &NewPlace) -> Result<(), StoreError> {
     if place.traversal.is_empty() || place.key.is_empty() {
         return Err(StoreError::Invalid(
             "a place needs a non-empty traversal and key".into(),
@@ -356,7 +199,7 @@ fn validate(place: &NewPlace) -> Result<(), StoreError> {
 
 /// Everything whose change makes the stored place stale. Not the embedding: it is derived
 /// from the graph, and replaced on its own terms.
-fn hashed_content(place: &NewPlace) -> Value {
+pub(super) fn hashed_content(place: &NewPlace) -> Value {
     let frames: Vec<Value> = place
         .frames
         .iter()
@@ -381,100 +224,10 @@ fn hashed_content(place: &NewPlace) -> Value {
 }
 
 /// Length of the graph's `nodes`/`edges` array (0 when absent).
-fn count_items(graph: &Value, field: &str) -> Result<i64, StoreError> {
+pub(super) fn count_items(graph: &Value, field: &str) -> Result<i64, StoreError> {
     let n = graph
         .get(field)
         .and_then(Value::as_array)
         .map_or(0, Vec::len);
     to_i64(n, field)
-}
-
-async fn insert_frames(
-    conn: &mut SqliteConnection,
-    place_id: i64,
-    frames: &[NewFrame],
-) -> Result<(), StoreError> {
-    for (idx, frame) in frames.iter().enumerate() {
-        sqlx::query(
-            "INSERT INTO frames (place_id, idx, kind, image_sha256, description, graph_json, \
-             captioner, parser) VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-        )
-        .bind(place_id)
-        .bind(to_i64(idx, "frame index")?)
-        .bind(frame.kind.as_str())
-        .bind(&frame.image_sha256)
-        .bind(&frame.description)
-        .bind(json_text(&frame.graph))
-        .bind(&frame.captioner)
-        .bind(&frame.parser)
-        .execute(&mut *conn)
-        .await?;
-    }
-    Ok(())
-}
-
-type PlaceRow = (i64, String, String, f64, f64, String, String, i64, i64);
-type FrameRow = (
-    i64,
-    String,
-    Option<String>,
-    Option<String>,
-    String,
-    Option<String>,
-    String,
-);
-
-/// Reads a place and its frames on `conn` (a reader, or the writer inside a transaction so
-/// the result reflects the uncommitted upsert).
-pub(super) async fn fetch_place(
-    conn: &mut SqliteConnection,
-    id: i64,
-) -> Result<Option<StoredPlace>, StoreError> {
-    let row: Option<PlaceRow> = sqlx::query_as(
-        "SELECT id, traversal, key, lat, lon, graph_json, stats_json, created_at, updated_at \
-         FROM places WHERE id = ?",
-    )
-    .bind(id)
-    .fetch_optional(&mut *conn)
-    .await?;
-    let Some((id, traversal, key, lat, lon, graph, stats, created_at, updated_at)) = row else {
-        return Ok(None);
-    };
-    let frame_rows: Vec<FrameRow> = sqlx::query_as(
-        "SELECT idx, kind, image_sha256, description, graph_json, captioner, parser \
-         FROM frames WHERE place_id = ? ORDER BY idx",
-    )
-    .bind(id)
-    .fetch_all(&mut *conn)
-    .await?;
-    let frames = frame_rows
-        .into_iter()
-        .map(
-            |(idx, kind, image_sha256, description, graph, captioner, parser)| {
-                Ok(StoredFrame {
-                    idx,
-                    kind: kind.parse().map_err(|e: String| {
-                        StoreError::corrupt(format!("place {id} frame {idx}: {e}"))
-                    })?,
-                    image_sha256,
-                    description,
-                    graph: parse_json(&graph, || format!("place {id} frame {idx} graph"))?,
-                    captioner,
-                    parser,
-                })
-            },
-        )
-        .collect::<Result<Vec<_>, StoreError>>()?;
-    Ok(Some(StoredPlace {
-        id,
-        graph: parse_json(&graph, || format!("place {id} graph"))?,
-        stats: parse_json(&stats, || format!("place {id} stats"))?,
-        traversal,
-        key,
-        lat,
-        lon,
-        frames,
-        created_at,
-        updated_at,
-    }))
 }

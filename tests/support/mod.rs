@@ -5,4 +5,5 @@ pub mod app;
 pub mod browser;
 pub mod child;
 pub mod openai_server;
+pub mod postgres;
 pub mod serve_process;

@@ -38,6 +38,7 @@ pub async fn readyz(State(service): State<Arc<Service>>) -> impl IntoResponse {
         axum::Json(Readiness {
             ready,
             places,
+            store: service.store.backend_name().to_owned(),
             detail,
         }),
     )

@@ -1,0 +1,157 @@
+//! The service on PostgreSQL (`store.url`): a real server from Debian's package, a real
+//! HTTP server on port 0. The same import, query, explanation and restart as on SQLite; and
+//! with the database down, reads go on from memory while writes answer 503 problem JSON
+//! with `Retry-After`, until the database is back.
+
+mod support;
+
+use serde_json::json;
+use support::app::{TestApp, fixture};
+use support::postgres::Postgres;
+use t2g::store::DatabaseUrl;
+
+async fn app_on(pg: &Postgres, dir: &std::path::Path) -> TestApp {
+    let url = pg.url.clone();
+    TestApp::spawn(dir, move |c| c.store.url = Some(DatabaseUrl::new(url))).await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_service_keeps_its_places_and_matches_in_postgres() {
+    let mut pg = Postgres::start();
+    let dir = tempfile::tempdir().expect("tmp");
+    let app = app_on(&pg, dir.path()).await;
+    let (_, ready) = app.get_json("/readyz").await;
+    assert_eq!(ready["store"], "postgres", "{ready}");
+
+    let job = app.import(&fixture("traversal-small.jsonl"), None).await;
+    assert_eq!(job["status"], "succeeded", "{job}");
+    assert_eq!(job["done"], 10);
+    let count = |pg: &Postgres| pg.psql("t2g", "SELECT COUNT(*) FROM places");
+    assert_eq!(count(&pg), "10", "the places are in PostgreSQL");
+    let (status, out) = app
+        .post_json(
+            "/queries",
+            &json!({"text": "a red brick church with a white steeple", "k": 3}),
+        )
+        .await;
+    assert_eq!(status, 200, "{out}");
+    let first = out["candidates"][0].clone();
+    let match_id = first["match_id"].as_str().expect("match id").to_owned();
+    let (status, before) = app.get_json(&format!("/explain/{match_id}")).await;
+    assert_eq!(status, 200, "{before}");
+
+    // Restarted (another data directory: nothing of it lives on the local disk), the
+    // service rebuilds its index from PostgreSQL and explains the match from the row the
+    // match writer stored there.
+    app.stop().await;
+    let other = tempfile::tempdir().expect("tmp");
+    let app = app_on(&pg, other.path()).await;
+    let (_, ready) = app.get_json("/readyz").await;
+    assert_eq!(ready["places"], 10, "{ready}");
+    let (status, after) = app.get_json(&format!("/explain/{match_id}")).await;
+    assert_eq!(status, 200, "{after}");
+    assert_eq!(after, before);
+    let (_, again) = app
+        .post_json(
+            "/queries",
+            &json!({"text": "a red brick church with a white steeple", "k": 3}),
+        )
+        .await;
+    assert_eq!(again["candidates"][0]["place_id"], first["place_id"]);
+
+    // The database goes down: queries still answer from memory; a write is refused with
+    // 503, problem JSON and Retry-After, and nothing is half-written.
+    pg.stop();
+    let (status, out) = app
+        .post_json(
+            "/queries",
+            &json!({"text": "a red brick church with a white steeple", "k": 3}),
+        )
+        .await;
+    assert_eq!(status, 200, "reads go on from memory: {out}");
+    // Its matches cannot be stored: the writer drops them (counted) instead of holding up
+    // the queries behind it, and they are still explained from memory.
+    let (status, e) = app
+        .get_json(&format!(
+            "/explain/{}",
+            out["candidates"][0]["match_id"].as_str().expect("id")
+        ))
+        .await;
+    assert_eq!(status, 200, "{e}");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    loop {
+        let metrics = app
+            .client
+            .get(app.url("/metrics"))
+            .send()
+            .await
+            .expect("metrics")
+            .text()
+            .await
+            .expect("text");
+        if metrics
+            .lines()
+            .any(|l| l.starts_with("t2g_match_writes_total{outcome=\"dropped\"}"))
+        {
+            break;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no dropped match writes counted"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+    }
+    let place = json!({
+        "traversal": "t", "key": "new-1", "location": {"lat": 40.0, "lon": -74.0},
+        "frames": [{"description": "a small bakery with a green awning"}]
+    });
+    let r = app
+        .client
+        .post(app.url("/places"))
+        .json(&place)
+        .send()
+        .await
+        .expect("PUT");
+    let status = r.status().as_u16();
+    let headers = r.headers().clone();
+    let problem: serde_json::Value = r.json().await.expect("problem json");
+    assert_eq!(status, 503, "{problem}");
+    let r = (headers, problem);
+    let (headers, problem) = r;
+    assert!(headers.get("retry-after").is_some(), "Retry-After");
+    assert!(
+        problem["detail"]
+            .as_str()
+            .unwrap_or_default()
+            .contains("database"),
+        "{problem}"
+    );
+    assert!(
+        !problem.to_string().contains("secret"),
+        "no password: {problem}"
+    );
+
+    // Back up: the same write succeeds.
+    pg.run_server();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    let status = loop {
+        let r = app
+            .client
+            .post(app.url("/places"))
+            .json(&place)
+            .send()
+            .await
+            .expect("PUT");
+        let status = r.status().as_u16();
+        if status != 503 || std::time::Instant::now() > deadline {
+            break status;
+        }
+        tokio::time::sleep(std::time::Duration::from_millis(200)).await;
+    };
+    assert!(
+        status == 200 || status == 201,
+        "after the restart: {status}"
+    );
+    assert_eq!(count(&pg), "11");
+    app.stop().await;
+}
