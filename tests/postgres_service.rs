@@ -155,3 +155,97 @@ async fn the_service_keeps_its_places_and_matches_in_postgres() {
     assert_eq!(count(&pg), "11");
     app.stop().await;
 }
+
+/// Two replicas on one database: what is written through one is queryable through the
+/// other (it follows the change log), deletes too, and `/readyz` says how far each is.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_replica_follows_the_writes_of_another() {
+    let pg = Postgres::start();
+    let (dir_a, dir_b) = (
+        tempfile::tempdir().expect("a"),
+        tempfile::tempdir().expect("b"),
+    );
+    let a = app_on(&pg, dir_a.path()).await;
+    let b = app_on(&pg, dir_b.path()).await;
+    let job = a.import(&fixture("traversal-small.jsonl"), None).await;
+    assert_eq!(job["status"], "succeeded", "{job}");
+    let wait_places = |app: &TestApp, n: u64| {
+        let app_url = app.url("/readyz");
+        let client = app.client.clone();
+        async move {
+            let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+            loop {
+                let ready: serde_json::Value = client
+                    .get(&app_url)
+                    .send()
+                    .await
+                    .expect("readyz")
+                    .json()
+                    .await
+                    .expect("json");
+                if ready["places"] == n && ready["follow"]["behind"] == 0 {
+                    return ready;
+                }
+                assert!(
+                    std::time::Instant::now() < deadline,
+                    "never reached {n} places: {ready}"
+                );
+                tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+            }
+        }
+    };
+    let ready = wait_places(&b, 10).await;
+    assert!(
+        ready["follow"]["applied"].as_i64().unwrap_or(0) >= 10,
+        "{ready}"
+    );
+
+    // A place written through A is found through B.
+    let (status, placed) = a
+        .post_json(
+            "/places",
+            &json!({
+                "traversal": "t", "key": "bakery", "location": {"lat": 40.5, "lon": -74.2},
+                "frames": [{"description": "a tiny blue bakery with a striped awning and a neon pretzel sign"}]
+            }),
+        )
+        .await;
+    assert_eq!(status, 201, "{placed}");
+    wait_places(&b, 11).await;
+    let (status, out) = b
+        .post_json(
+            "/queries",
+            &json!({"text": "a blue bakery with a neon pretzel sign", "k": 3}),
+        )
+        .await;
+    assert_eq!(status, 200, "{out}");
+    assert_eq!(out["candidates"][0]["place_id"], placed["id"], "{out}");
+
+    // Deleted through A, gone from B.
+    let r = a
+        .client
+        .delete(a.url(&format!("/places/{}", placed["id"])))
+        .send()
+        .await
+        .expect("DELETE");
+    assert!(r.status().is_success(), "{}", r.status());
+    wait_places(&b, 10).await;
+    let (_, out) = b
+        .post_json(
+            "/queries",
+            &json!({"text": "a blue bakery with a neon pretzel sign", "k": 10}),
+        )
+        .await;
+    assert!(
+        out["candidates"]
+            .as_array()
+            .expect("candidates")
+            .iter()
+            .all(|c| c["place_id"] != placed["id"]),
+        "{out}"
+    );
+    // A is in step with itself too.
+    wait_places(&a, 10).await;
+    a.stop().await;
+    b.stop().await;
+}

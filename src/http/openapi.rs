@@ -26,7 +26,7 @@ use crate::service::api::*;
     components(schemas(
         Problem, FrameIn, PlaceIn, LocationSchema, FrameOut, PlaceOut, PlaceSummaryOut,
         PlacePageOut, QueryIn, MatchedNode, CandidateOut, Timings, QueryOut, ImportAccepted,
-        ImportLineError, ImportStatus, Health, Readiness, MatchExplanation, GeoPrior, GeoMode,
+        ImportLineError, ImportStatus, Health, Readiness, FollowOut, MatchExplanation, GeoPrior, GeoMode,
         GeoEvidence,
     )),
     tags(

@@ -284,11 +284,24 @@ pub struct Health {
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct FollowOut {
+    /// The last change applied to the index.
+    pub applied: i64,
+    /// The newest change seen in the log.
+    pub latest: i64,
+    /// `latest − applied`: changes committed by any replica this one has not indexed yet.
+    pub behind: i64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 pub struct Readiness {
     pub ready: bool,
     pub places: usize,
     /// The database: `sqlite` or `postgres`.
     pub store: String,
+    /// On PostgreSQL: how far this replica's index has followed the database's change log.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub follow: Option<FollowOut>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub detail: Option<String>,
 }

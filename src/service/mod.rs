@@ -11,6 +11,7 @@ pub mod cpu_pool;
 pub mod embed_queue;
 pub mod error;
 pub mod explained;
+pub mod follow;
 pub mod frames;
 pub mod imports;
 pub mod index;
@@ -72,6 +73,9 @@ impl Loaded {
     }
 }
 
+/// How long the change log keeps a change that replicas follow (`follow`).
+const CHANGE_LOG_KEEP_MS: i64 = 3_600_000;
+
 pub struct Service {
     pub config: Config,
     pub store: Store,
@@ -89,6 +93,8 @@ pub struct Service {
     pub embed_queue: embed_queue::EmbedQueue,
     /// Place graphs of recent results, parsed.
     pub place_graphs: place_graphs::PlaceGraphCache,
+    /// How far the index has followed other replicas' writes (PostgreSQL).
+    pub follow: follow::FollowState,
     loaded: OnceLock<Loaded>,
     load_error: OnceLock<String>,
     started: Instant,
@@ -143,6 +149,7 @@ impl Service {
             matches,
             embed_queue: embed_queue::EmbedQueue::default(),
             place_graphs: place_graphs::PlaceGraphCache::default(),
+            follow: follow::FollowState::default(),
             loaded: OnceLock::new(),
             load_error: OnceLock::new(),
             started: Instant::now(),
@@ -165,6 +172,8 @@ impl Service {
         })
         .await??;
         imports::sweep_spool(self).await?;
+        // Read before the rebuild: changes committed meanwhile are applied again (harmless).
+        let followed_from = self.store.latest_change().await?;
         let engine = index::rebuild(self, &models).await?;
         tracing::info!(
             places = engine.len(),
@@ -185,6 +194,7 @@ impl Service {
         {
             anyhow::bail!("the service was already loaded");
         }
+        tokio::spawn(self.clone().follow_changes(followed_from));
         imports::resume_unfinished(self).await?;
         Ok(())
     }
@@ -213,6 +223,11 @@ impl Service {
                     Ok(0) => {}
                     Ok(n) => tracing::info!(queries = n, "expired matches pruned"),
                     Err(e) => tracing::warn!(error = %e, "pruning matches failed"),
+                }
+                // A replica away for longer rebuilds its index at start-up anyway.
+                let changes = crate::store::now_ms() - CHANGE_LOG_KEEP_MS;
+                if let Err(e) = pruning.store.prune_changes(changes).await {
+                    tracing::warn!(error = %e, "pruning the change log failed");
                 }
             }
         });

@@ -338,7 +338,7 @@ pub fn place_out(p: StoredPlace) -> Result<PlaceOut, ServiceError> {
 
 /// [`Engine::refresh`](crate::search::Engine::refresh) if the index is stale, timed in
 /// `t2g_index_refresh_seconds`.
-fn timed_refresh(engine: &mut crate::search::Engine) {
+pub(super) fn timed_refresh(engine: &mut crate::search::Engine) {
     if engine.needs_refresh() {
         let started = Instant::now();
         engine.refresh();

@@ -15,6 +15,7 @@
 //! [`backends`]), with the few differences of dialect in [`Dialect`].
 
 mod caption_cache;
+mod changes;
 mod connect;
 mod embeddings;
 mod error;
@@ -36,6 +37,7 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use serde::{Deserialize, Serialize};
 
 pub use caption_cache::CaptionKey;
+pub use changes::{CHANGE_CHANNEL, ChangeListener, PlaceChange};
 pub use connect::DB_FILE_NAME;
 pub use error::StoreError;
 pub use index::{IndexRow, PlaceViews};
@@ -111,6 +113,9 @@ struct Dialect {
     greatest: &'static str,
     /// Orders jobs created in the same millisecond as they were created.
     job_order: &'static str,
+    /// Run before a transaction adds to the change log (and held until it commits), so that
+    /// change numbers follow commit order; also wakes the followers at commit.
+    change_lock: Option<&'static str>,
 }
 
 /// Calls the backend's function `name` with the store's pools and the arguments, and awaits
@@ -165,6 +170,7 @@ mod backends {
                 include!("sql/matches.rs");
                 include!("sql/caches.rs");
                 include!("sql/listing.rs");
+                include!("sql/changes.rs");
             }
         };
     }
@@ -176,6 +182,8 @@ mod backends {
             begin_write: "BEGIN IMMEDIATE",
             greatest: "MAX",
             job_order: "created_at, rowid",
+            // One writer at a time already.
+            change_lock: None,
         }
     );
     backend!(
@@ -185,6 +193,9 @@ mod backends {
             begin_write: "BEGIN",
             greatest: "GREATEST",
             job_order: "created_at, seq",
+            change_lock: Some(
+                "SELECT pg_advisory_xact_lock(7243001), pg_notify('t2g_place_changes', '')"
+            ),
         }
     );
 }

@@ -39,6 +39,14 @@ pub async fn readyz(State(service): State<Arc<Service>>) -> impl IntoResponse {
             ready,
             places,
             store: service.store.backend_name().to_owned(),
+            follow: (service.store.backend_name() == "postgres").then(|| {
+                use std::sync::atomic::Ordering::Relaxed;
+                crate::service::api::FollowOut {
+                    applied: service.follow.applied.load(Relaxed),
+                    latest: service.follow.latest.load(Relaxed),
+                    behind: service.follow.behind(),
+                }
+            }),
             detail,
         }),
     )

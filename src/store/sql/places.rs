@@ -92,11 +92,17 @@ pub(crate) async fn place_graph_texts(
 }
 
 pub(crate) async fn delete_place(p: &P, id: i64) -> Result<bool, StoreError> {
+    let mut tx = p.writer.begin_with(DIALECT.begin_write).await?;
     let result = sqlx::query("DELETE FROM places WHERE id = $1")
         .bind(id)
-        .execute(&p.writer)
+        .execute(&mut *tx)
         .await?;
-    Ok(result.rows_affected() > 0)
+    let deleted = result.rows_affected() > 0;
+    if deleted {
+        log_change(&mut tx, id, now_ms()).await?;
+    }
+    tx.commit().await?;
+    Ok(deleted)
 }
 
 pub(crate) async fn count_places(p: &P) -> Result<i64, StoreError> {
@@ -184,6 +190,11 @@ async fn upsert_in(
             (id, UpsertOutcome::Inserted)
         }
     };
+    // A follower re-reads the place as it is then: whatever changed, including an
+    // embedding stored for an unchanged place.
+    if outcome != UpsertOutcome::Unchanged || place.embedding.is_some() {
+        log_change(conn, id, now).await?;
+    }
     if let Some((model_id, vec)) = &place.embedding {
         sqlx::query(
             "INSERT INTO embeddings (place_id, model_id, vector) VALUES ($1, $2, $3) \
