@@ -221,6 +221,27 @@ async fn a_replica_follows_the_writes_of_another() {
     assert_eq!(status, 200, "{out}");
     assert_eq!(out["candidates"][0]["place_id"], placed["id"], "{out}");
 
+    // A match answered by A is explained by B once A's match writer has stored it.
+    let (_, on_a) = a
+        .post_json("/queries", &json!({"text": "a tiny blue bakery", "k": 2}))
+        .await;
+    let match_id = on_a["candidates"][0]["match_id"]
+        .as_str()
+        .expect("match id")
+        .to_owned();
+    let (_, from_a) = a.get_json(&format!("/explain/{match_id}")).await;
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    let from_b = loop {
+        let (status, e) = b.get_json(&format!("/explain/{match_id}")).await;
+        if status == 200 {
+            break e;
+        }
+        assert_eq!(status, 404, "{e}");
+        assert!(std::time::Instant::now() < deadline, "never stored: {e}");
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    };
+    assert_eq!(from_b, from_a);
+
     // Deleted through A, gone from B.
     let r = a
         .client

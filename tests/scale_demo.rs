@@ -39,7 +39,10 @@ fn the_scale_demo_runs_replicas_behind_a_balancer_that_follow_each_other() {
     let base = free_ports();
     let child = Command::new("unshare")
         .args(["--pid", "--fork", "--mount-proc", "--kill-child=SIGKILL"])
-        .arg(concat!(env!("CARGO_MANIFEST_DIR"), "/scripts/scale-demo.sh"))
+        .arg(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/scripts/scale-demo.sh"
+        ))
         .env("T2G_BIN", env!("CARGO_BIN_EXE_t2g"))
         .env("T2G_SCALE_PORT", base.to_string())
         .env("T2G_SCALE_PG_PORT", (base + 3).to_string())
