@@ -15,9 +15,8 @@ use std::time::Duration;
 
 use super::Service;
 use super::places::timed_refresh;
-use crate::geo::Location;
 use crate::graph::SceneGraph;
-use crate::search::{IndexedPlace, PlaceMeta};
+use crate::search::IndexedPlace;
 use crate::store::{IndexRow, PlaceChange, StoreError};
 
 /// How often the change log is read without a notification.
@@ -167,6 +166,7 @@ impl Service {
         let mut stored = Vec::new();
         let mut built = Vec::with_capacity(places.len());
         for (row, frames) in places {
+            let meta = super::index::meta_of(&row);
             let embedding = match row.embedding {
                 Some(e) if e.len() == dim => e,
                 _ => match computed.next() {
@@ -175,15 +175,6 @@ impl Service {
                         e
                     }
                     None => continue,
-                },
-            };
-            let meta = PlaceMeta {
-                id: row.id,
-                key: row.key,
-                traversal: row.traversal,
-                location: Location {
-                    lat: row.lat,
-                    lon: row.lon,
                 },
             };
             built

@@ -9,6 +9,19 @@ use crate::graph::SceneGraph;
 use crate::search::{Engine, IndexedPlace, PlaceMeta};
 use crate::store::IndexRow;
 
+/// What the index keeps of a stored place besides its graph and embedding.
+pub(super) fn meta_of<G>(row: &IndexRow<G>) -> PlaceMeta {
+    PlaceMeta {
+        id: row.id,
+        key: row.key.clone(),
+        traversal: row.traversal.clone(),
+        location: Location {
+            lat: row.lat,
+            lon: row.lon,
+        },
+    }
+}
+
 /// Every stored place into a new engine. Places without an embedding for the current model
 /// (a new model was deployed) are embedded now and their embedding stored.
 pub async fn rebuild(service: &Arc<Service>, models: &Models) -> anyhow::Result<Engine> {
@@ -54,18 +67,10 @@ pub async fn rebuild(service: &Arc<Service>, models: &Models) -> anyhow::Result<
     let mut missing: Vec<(PlaceMeta, SceneGraph, Vec<SceneGraph>)> = Vec::new();
     let mut skipped = 0usize;
     for row in rows {
+        let meta = meta_of(&row);
         let Some(graph) = row.graph else {
             skipped += 1;
             continue;
-        };
-        let meta = PlaceMeta {
-            id: row.id,
-            key: row.key,
-            traversal: row.traversal,
-            location: Location {
-                lat: row.lat,
-                lon: row.lon,
-            },
         };
         let frames = views.remove(&row.id).unwrap_or_default();
         match row.embedding {

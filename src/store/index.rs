@@ -64,6 +64,24 @@ pub struct PlaceViews<G> {
     pub frames: Option<Vec<G>>,
 }
 
+impl<G: DeserializeOwned> PlaceViews<G> {
+    /// Adds a frame's stored graph to `out`, read in place id order and frame order: to the
+    /// last place when it is the same, else as a new one.
+    pub(super) fn push_frame(out: &mut Vec<Self>, place_id: i64, graph: &str) {
+        let parsed = serde_json::from_str::<G>(graph).ok();
+        match out.last_mut() {
+            Some(last) if last.place_id == place_id => match (&mut last.frames, parsed) {
+                (Some(frames), Some(g)) => frames.push(g),
+                (frames, _) => *frames = None,
+            },
+            _ => out.push(PlaceViews {
+                place_id,
+                frames: parsed.map(|g| vec![g]),
+            }),
+        }
+    }
+}
+
 impl Store {
     /// Every place's frame graphs, in place id order and frame order within a place.
     pub async fn frame_graphs_as<G: DeserializeOwned>(

@@ -102,17 +102,7 @@ pub(crate) async fn frame_graphs_of<G: DeserializeOwned>(
             query = query.bind(id);
         }
         for (place_id, graph) in query.fetch_all(&p.reader).await? {
-            let parsed = serde_json::from_str::<G>(&graph).ok();
-            match out.last_mut() {
-                Some(last) if last.place_id == place_id => match (&mut last.frames, parsed) {
-                    (Some(frames), Some(g)) => frames.push(g),
-                    (frames, _) => *frames = None,
-                },
-                _ => out.push(PlaceViews {
-                    place_id,
-                    frames: parsed.map(|g| vec![g]),
-                }),
-            }
+            PlaceViews::push_frame(&mut out, place_id, &graph);
         }
     }
     Ok(out)

@@ -41,17 +41,7 @@ pub(crate) async fn frame_graphs_as<G: DeserializeOwned>(
     while let Some(row) = rows.try_next().await? {
         let place_id: i64 = row.try_get(0)?;
         let graph: &str = row.try_get(1)?;
-        let parsed = serde_json::from_str::<G>(graph).ok();
-        match out.last_mut() {
-            Some(last) if last.place_id == place_id => match (&mut last.frames, parsed) {
-                (Some(frames), Some(g)) => frames.push(g),
-                (frames, _) => *frames = None,
-            },
-            _ => out.push(PlaceViews {
-                place_id,
-                frames: parsed.map(|g| vec![g]),
-            }),
-        }
+        PlaceViews::push_frame(&mut out, place_id, graph);
     }
     Ok(out)
 }
