@@ -1,6 +1,7 @@
 //! Import uploads go at the client's pace: a slow upload outlives the request timeout, a
 //! stalled one is refused after the idle timeout, and no upload that did not become a job
-//! leaves a spool file behind, whether cut off now or by a crash before start-up.
+//! leaves its chunks in the database. A job an older version spooled to a file is moved into
+//! the database at start-up and finishes.
 
 mod support;
 
@@ -8,24 +9,26 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
+use sqlx::Connection as _;
 use support::app::{TestApp, fixture};
+use t2g::store::{DB_FILE_NAME, NewJob, Store, StoreConfig};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
-fn spooled(data_dir: &Path) -> Vec<String> {
-    match std::fs::read_dir(data_dir.join("imports")) {
-        Ok(entries) => entries
-            .filter_map(Result::ok)
-            .map(|e| e.file_name().to_string_lossy().into_owned())
-            .collect(),
-        Err(_) => Vec::new(),
-    }
+/// Upload chunks stored in the data directory's database, read on a connection of its own.
+async fn chunks(data_dir: &Path) -> i64 {
+    let url = format!("sqlite://{}?mode=ro", data_dir.join(DB_FILE_NAME).display());
+    let mut db = sqlx::SqliteConnection::connect(&url).await.expect("open");
+    let (n,): (i64,) = sqlx::query_as("SELECT COUNT(*) FROM import_chunks")
+        .fetch_one(&mut db)
+        .await
+        .expect("count");
+    n
 }
 
-fn parts(data_dir: &Path) -> Vec<String> {
-    spooled(data_dir)
-        .into_iter()
-        .filter(|n| n.ends_with(".part"))
-        .collect()
+/// More than one stored chunk's worth (1 MiB) of whole lines.
+fn over_a_chunk() -> String {
+    let line = format!("{}\n", first_line());
+    line.repeat((1 << 20) / line.len() + 10)
 }
 
 /// A chunked `POST /imports` on a raw connection, so that the test decides when bytes go.
@@ -57,10 +60,17 @@ fn first_line() -> String {
         .to_owned()
 }
 
-async fn wait_for(what: &str, mut done: impl FnMut() -> bool) {
+async fn wait_chunks(what: &str, data_dir: &Path, done: impl Fn(i64) -> bool) {
     let deadline = Instant::now() + Duration::from_secs(20);
-    while !done() {
-        assert!(Instant::now() < deadline, "timed out waiting: {what}");
+    loop {
+        let n = chunks(data_dir).await;
+        if done(n) {
+            return;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "timed out waiting: {what} ({n} chunks)"
+        );
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }
@@ -111,15 +121,14 @@ async fn a_slow_upload_outlives_the_request_timeout() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_stalled_upload_is_refused_with_408_and_leaves_no_file() {
+async fn a_stalled_upload_is_refused_with_408_and_leaves_nothing() {
     let dir = tempfile::tempdir().expect("tmp");
     let app = TestApp::spawn(dir.path(), |c| {
         c.limits.import_idle_timeout_ms = 300;
     })
     .await;
-    let first = first_line();
     let mut socket = open_upload(&app).await;
-    send_chunk(&mut socket, &format!("{first}\n")).await;
+    send_chunk(&mut socket, &over_a_chunk()).await;
     // Then nothing: the server answers once the idle timeout passes.
     let mut answer = Vec::new();
     tokio::time::timeout(Duration::from_secs(20), socket.read_to_end(&mut answer))
@@ -130,25 +139,22 @@ async fn a_stalled_upload_is_refused_with_408_and_leaves_no_file() {
     assert!(answer.starts_with("HTTP/1.1 408"), "{answer}");
     assert!(answer.contains("/problems/upload-idle"), "{answer}");
     assert!(answer.contains("limits.import_idle_timeout_ms"), "{answer}");
-    wait_for("the spool file is removed", || {
-        spooled(dir.path()).is_empty()
-    })
-    .await;
+    wait_chunks("the stored chunks are removed", dir.path(), |n| n == 0).await;
+    let (_, ready) = app.get_json("/readyz").await;
+    assert_eq!(ready["places"], 0, "nothing of it was imported: {ready}");
     app.stop().await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_cut_off_upload_leaves_no_file() {
+async fn a_cut_off_upload_leaves_nothing() {
     let dir = tempfile::tempdir().expect("tmp");
     let app = TestApp::spawn(dir.path(), |_| {}).await;
-    let first = first_line();
     let mut socket = open_upload(&app).await;
-    send_chunk(&mut socket, &format!("{first}\n")).await;
-    let data_dir = dir.path().to_path_buf();
-    wait_for("the upload is spooled", || !parts(&data_dir).is_empty()).await;
+    send_chunk(&mut socket, &over_a_chunk()).await;
+    wait_chunks("a chunk is stored", dir.path(), |n| n > 0).await;
     drop(socket);
-    wait_for("the cut-off upload's file is removed", || {
-        spooled(&data_dir).is_empty()
+    wait_chunks("the cut-off upload's chunks are removed", dir.path(), |n| {
+        n == 0
     })
     .await;
     let (status, _) = app.get_json("/healthz").await;
@@ -156,15 +162,44 @@ async fn a_cut_off_upload_leaves_no_file() {
     app.stop().await;
 }
 
+/// Jobs of versions that spooled uploads to `data_dir/imports`: at start-up the file of an
+/// unfinished job moves into the database and the job finishes; the rest of the directory
+/// (uploads a crash cut off) is removed.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn start_up_sweeps_uploads_a_crash_cut_off() {
+async fn a_job_spooled_by_an_older_version_is_moved_in_and_finishes() {
     let dir = tempfile::tempdir().expect("tmp");
     let spool = dir.path().join("imports");
     std::fs::create_dir_all(&spool).expect("spool dir");
     for name in ["0123.jsonl.part", "4567.jsonl.part"] {
         std::fs::write(spool.join(name), "{\"place\": \"half").expect("write");
     }
+    let file = spool.join("89ab.jsonl");
+    let traversal = fixture("traversal-small.jsonl");
+    std::fs::write(&file, &traversal).expect("write");
+    let store = Store::open(dir.path(), &StoreConfig::default())
+        .await
+        .expect("store");
+    let job = store
+        .create_job(&NewJob {
+            id: None,
+            traversal: None,
+            source_path: file.display().to_string(),
+            total: Some(traversal.lines().count() as i64),
+            lease: None,
+        })
+        .await
+        .expect("job");
+    store.close().await;
+
     let app = TestApp::spawn(dir.path(), |_| {}).await;
-    assert_eq!(parts(dir.path()), Vec::<String>::new());
+    let done = app.wait_job(&job.id).await;
+    assert_eq!(done["status"], "succeeded", "{done}");
+    assert_eq!(done["done"], 10, "{done}");
+    assert!(!spool.exists(), "the spool directory is gone");
+    assert_eq!(
+        chunks(dir.path()).await,
+        0,
+        "a finished job keeps no upload"
+    );
     app.stop().await;
 }

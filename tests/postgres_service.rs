@@ -69,6 +69,24 @@ async fn the_service_keeps_its_places_and_matches_in_postgres() {
         )
         .await;
     assert_eq!(status, 200, "reads go on from memory: {out}");
+    // Candidates no query ranked before have no graph in memory: they are listed without
+    // matched objects, the ranking from the index, rather than the query failing or waiting
+    // for the database.
+    let (status, wide) = app
+        .post_json(
+            "/queries",
+            &json!({"text": "a stone bridge over a canal", "k": 10}),
+        )
+        .await;
+    assert_eq!(status, 200, "{wide}");
+    let candidates = wide["candidates"].as_array().expect("candidates");
+    assert_eq!(candidates.len(), 10, "{wide}");
+    assert!(
+        candidates
+            .iter()
+            .any(|c| c["matched_nodes"].as_array().is_some_and(|m| m.is_empty())),
+        "some candidates were not cached: {wide}"
+    );
     // Its matches cannot be stored: the writer drops them (counted) instead of holding up
     // the queries behind it, and they are still explained from memory.
     let (status, e) = app
@@ -92,6 +110,9 @@ async fn the_service_keeps_its_places_and_matches_in_postgres() {
         if metrics
             .lines()
             .any(|l| l.starts_with("t2g_match_writes_total{outcome=\"dropped\"}"))
+            && metrics
+                .lines()
+                .any(|l| l.starts_with("t2g_answers_without_graphs_total"))
         {
             break;
         }

@@ -17,9 +17,9 @@ use t2g::geo::Location;
 use t2g::geo::haversine_m;
 use t2g::graph::SceneGraph;
 use t2g::store::{
-    CaptionKey, DatabaseUrl, FrameKind, JobStatus, MATCH_GRAPH_SLACK_MS, MatchGraph, NewFrame,
-    NewJob, NewMatch, NewPlace, NewQuery, PlaceFilter, Store, StoreConfig, StoreError,
-    UpsertOutcome, now_ms,
+    CaptionKey, DatabaseUrl, FrameKind, JobStatus, Lease, MATCH_GRAPH_SLACK_MS, MatchGraph,
+    NewFrame, NewJob, NewMatch, NewPlace, NewQuery, PlaceFilter, Store, StoreConfig, StoreError,
+    UPLOAD_IN_DATABASE, UploadChunk, UpsertOutcome, now_ms,
 };
 use tempfile::TempDir;
 
@@ -246,6 +246,7 @@ fn config_defaults_and_rejects_unknown_keys() {
     assert_eq!((c.busy_timeout_ms, c.read_connections), (5000, 4));
     let c: StoreConfig = serde_json::from_str(r#"{"read_connections": 2}"#).unwrap();
     assert_eq!((c.busy_timeout_ms, c.read_connections), (5000, 2));
+    assert_eq!(c.job_lease_ms, 10_000);
     assert!(serde_json::from_str::<StoreConfig>(r#"{"readers": 2}"#).is_err());
     let c: StoreConfig = serde_json::from_str(r#"{"url": "postgres://t2g:pw@db/t2g"}"#).unwrap();
     let url = c.url.expect("a url");
@@ -284,9 +285,11 @@ on_both_backends! {
             .unwrap();
         let job = store
             .create_job(&NewJob {
+                id: None,
                 traversal: None,
                 source_path: "x.jsonl".into(),
                 total: None,
+                lease: None,
             })
             .await
             .unwrap();
@@ -747,9 +750,23 @@ on_both_backends! {
 
 fn new_job(path: &str) -> NewJob {
     NewJob {
+        id: None,
         traversal: Some("drive-7".into()),
         source_path: path.into(),
         total: None,
+        lease: Some(worker()),
+    }
+}
+
+/// The lease the jobs of `new_job` are created with.
+fn worker() -> Lease {
+    lease("test#1", 60_000)
+}
+
+fn lease(owner: &str, ms: i64) -> Lease {
+    Lease {
+        owner: owner.into(),
+        ms,
     }
 }
 
@@ -903,7 +920,7 @@ on_both_backends! {
         let batch1 = vec![line(1), line(2), line(4)];
         let errors1 = vec![(3, "invalid JSON".to_string())];
         let out = store
-            .upsert_places_for_job(&job.id, &batch1, &errors1, 4)
+            .upsert_places_for_job(&job.id, &worker(), &batch1, &errors1, 4)
             .await
             .unwrap();
         assert_eq!(out.len(), 3);
@@ -914,7 +931,7 @@ on_both_backends! {
         // The process died after committing batch 1 but before learning it had: the resumed
         // worker replays the same lines. Nothing is duplicated or double-counted.
         let replay = store
-            .upsert_places_for_job(&job.id, &batch1, &errors1, 4)
+            .upsert_places_for_job(&job.id, &worker(), &batch1, &errors1, 4)
             .await
             .unwrap();
         assert!(replay.iter().all(|(_, o)| *o == UpsertOutcome::Unchanged));
@@ -935,7 +952,7 @@ on_both_backends! {
         let batch2 = vec![line(5), line(7)];
         let errors2 = vec![(6, "no frames".to_string())];
         store
-            .upsert_places_for_job(&job.id, &batch2, &errors2, 7)
+            .upsert_places_for_job(&job.id, &worker(), &batch2, &errors2, 7)
             .await
             .unwrap();
         let j = store.get_job(&job.id).await.unwrap().unwrap();
@@ -956,16 +973,174 @@ on_both_backends! {
 
         // next_line never moves backwards.
         store
-            .upsert_places_for_job(&job.id, &[], &[], 2)
+            .upsert_places_for_job(&job.id, &worker(), &[], &[], 2)
             .await
             .unwrap();
         assert_eq!(store.get_job(&job.id).await.unwrap().unwrap().next_line, 7);
 
         let err = store
-            .upsert_places_for_job("missing", &batch2, &[], 9)
+            .upsert_places_for_job("missing", &worker(), &batch2, &[], 9)
             .await
             .unwrap_err();
         assert!(matches!(err, StoreError::NotFound { .. }), "{err}");
+    }
+}
+
+on_both_backends! {
+    #[tokio::test]
+    async fn a_job_is_worked_on_by_its_lease_holder_only(db: TestDb) {
+        let store = db.open().await;
+        let mut unclaimed = new_job("db");
+        unclaimed.lease = None;
+        let job = store.create_job(&unclaimed).await.unwrap();
+        let (a, b) = (lease("a#1", 60_000), lease("b#1", 60_000));
+
+        let claimed = store.claim_job(&a).await.unwrap().expect("a free job is claimed");
+        assert_eq!(claimed.id, job.id);
+        assert_eq!(claimed.lease_owner.as_deref(), Some("a#1"));
+        assert!(claimed.lease_until.unwrap() > now_ms() + 50_000);
+        assert_eq!(store.claim_job(&b).await.unwrap(), None, "a live lease is not taken");
+        assert!(store.renew_lease(&job.id, &a).await.unwrap());
+        assert!(!store.renew_lease(&job.id, &b).await.unwrap());
+
+        // b's batch is refused while a holds the job: nothing written.
+        let line = |n: usize| (n, place("drive-7", &format!("k{n}"), 0.0, n as f64 * 0.01));
+        let err = store
+            .upsert_places_for_job(&job.id, &b, &[line(1)], &[], 1)
+            .await
+            .unwrap_err();
+        assert!(matches!(&err, StoreError::LeaseLost(m) if m.contains("a#1")), "{err}");
+        assert_eq!(store.count_places().await.unwrap(), 0);
+        store
+            .upsert_places_for_job(&job.id, &a, &[line(1)], &[], 1)
+            .await
+            .unwrap();
+
+        // a stops renewing (a lease that has run out): b takes the job over where a left
+        // it, and a's late batch is refused.
+        let short = lease("a#1", -1);
+        assert!(store.renew_lease(&job.id, &short).await.unwrap());
+        let taken = store.claim_job(&b).await.unwrap().expect("an expired lease is taken");
+        assert_eq!((taken.id.as_str(), taken.next_line, taken.done), (job.id.as_str(), 1, 1));
+        assert_eq!(taken.lease_owner.as_deref(), Some("b#1"));
+        assert!(matches!(
+            store.upsert_places_for_job(&job.id, &a, &[line(2)], &[], 2).await,
+            Err(StoreError::LeaseLost(_))
+        ));
+        assert!(!store.renew_lease(&job.id, &a).await.unwrap());
+        store
+            .upsert_places_for_job(&job.id, &b, &[line(2)], &[], 2)
+            .await
+            .unwrap();
+        let j = store.get_job(&job.id).await.unwrap().unwrap();
+        assert_eq!((j.done, j.next_line), (2, 2));
+
+        // Given up (a shutdown), the lease is free at once; the owner stays on record.
+        store.release_lease(&job.id, &b).await.unwrap();
+        let j = store.get_job(&job.id).await.unwrap().unwrap();
+        assert_eq!((j.lease_owner.as_deref(), j.lease_until), (Some("b#1"), None));
+        let c = lease("c#1", 60_000);
+        assert_eq!(store.claim_job(&c).await.unwrap().unwrap().id, job.id);
+        assert_eq!(store.release_all_leases().await.unwrap(), 1);
+        assert!(store.claim_job(&a).await.unwrap().is_some());
+
+        // Cancelled, the job refuses its holder's batches and heartbeat, and is claimed by
+        // nobody.
+        store.cancel_job(&job.id).await.unwrap();
+        assert!(!store.renew_lease(&job.id, &a).await.unwrap());
+        assert!(matches!(
+            store.upsert_places_for_job(&job.id, &a, &[line(3)], &[], 3).await,
+            Err(StoreError::LeaseLost(m)) if m.contains("cancelled")
+        ));
+        store.release_all_leases().await.unwrap();
+        assert_eq!(store.claim_job(&b).await.unwrap(), None);
+        assert_eq!(store.count_places().await.unwrap(), 2);
+    }
+}
+
+on_both_backends! {
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn servers_claiming_at_once_get_distinct_jobs(db: TestDb) {
+        let store = db.open().await;
+        let mut ids = HashSet::new();
+        for i in 0..3 {
+            let mut job = new_job(&format!("j{i}"));
+            job.lease = None;
+            ids.insert(store.create_job(&job).await.unwrap().id);
+        }
+        let claims: Vec<_> = (0..12)
+            .map(|i| {
+                let store = store.clone();
+                tokio::spawn(async move { store.claim_job(&lease(&format!("s{i}#1"), 60_000)).await })
+            })
+            .collect();
+        let mut won = Vec::new();
+        for c in claims {
+            if let Some(job) = c.await.unwrap().unwrap() {
+                won.push(job.id);
+            }
+        }
+        won.sort();
+        let mut want: Vec<_> = ids.into_iter().collect();
+        want.sort();
+        assert_eq!(won, want, "each job claimed exactly once");
+    }
+}
+
+on_both_backends! {
+    #[tokio::test]
+    async fn an_upload_is_kept_in_chunks_until_its_job_ends(db: TestDb) {
+        let store = db.open().await;
+        let chunk = |first_line: i64, text: &str| UploadChunk {
+            first_line,
+            lines: text.matches('\n').count() as i64,
+            data: text.as_bytes().to_vec(),
+        };
+        let id = "3f0c5a3e-0000-4000-8000-000000000001";
+        store.put_upload_chunk(id, 0, &chunk(0, "a\nb\n")).await.unwrap();
+        store.put_upload_chunk(id, 1, &chunk(2, "c\n")).await.unwrap();
+        store.put_upload_chunk(id, 2, &chunk(3, "d\ne\nf\n")).await.unwrap();
+        assert!(matches!(
+            store.put_upload_chunk(id, 1, &chunk(2, "c\n")).await,
+            Err(StoreError::Conflict { .. })
+        ));
+        let at = |line| {
+            let store = store.clone();
+            async move { store.upload_chunk(id, line).await.unwrap().map(|c| c.first_line) }
+        };
+        assert_eq!(at(0).await, Some(0));
+        assert_eq!(at(1).await, Some(0), "the chunk holding line 1");
+        assert_eq!(at(2).await, Some(2));
+        assert_eq!(at(4).await, Some(3));
+        assert_eq!(at(6).await, None, "past the end");
+        assert_eq!(store.upload_chunk(id, 3).await.unwrap(), Some(chunk(3, "d\ne\nf\n")));
+
+        // No job yet: an upload still streaming in is kept, one gone quiet is swept.
+        assert_eq!(store.sweep_uploads(now_ms() - 60_000).await.unwrap(), 0);
+        let other = "3f0c5a3e-0000-4000-8000-000000000002";
+        store.put_upload_chunk(other, 0, &chunk(0, "x\n")).await.unwrap();
+        let mut job = new_job(UPLOAD_IN_DATABASE);
+        job.id = Some(id.to_owned());
+        let job = store.create_job(&job).await.unwrap();
+        assert_eq!(job.id, id);
+        assert_eq!(store.sweep_uploads(now_ms() + 1).await.unwrap(), 1, "only the orphan");
+        assert_eq!(store.upload_chunk(other, 0).await.unwrap(), None);
+        assert!(store.upload_chunk(id, 0).await.unwrap().is_some());
+
+        // Running keeps it; ending the job removes it.
+        store.set_job_status(id, JobStatus::Running, None).await.unwrap();
+        assert!(store.upload_chunk(id, 0).await.unwrap().is_some());
+        store.set_job_status(id, JobStatus::Succeeded, None).await.unwrap();
+        assert_eq!(store.upload_chunk(id, 0).await.unwrap(), None);
+
+        store.put_upload_chunk(other, 0, &chunk(0, "x\n")).await.unwrap();
+        assert_eq!(store.delete_upload(other).await.unwrap(), 1);
+        store.set_job_source(id, "elsewhere").await.unwrap();
+        assert_eq!(store.get_job(id).await.unwrap().unwrap().source_path, "elsewhere");
+        assert!(matches!(
+            store.set_job_source("missing", "x").await,
+            Err(StoreError::NotFound { .. })
+        ));
     }
 }
 
@@ -979,7 +1154,7 @@ on_both_backends! {
             (2, place("t", "bad", 95.0, 0.0)),
         ];
         let err = store
-            .upsert_places_for_job(&job.id, &batch, &[], 2)
+            .upsert_places_for_job(&job.id, &worker(), &batch, &[], 2)
             .await
             .unwrap_err();
         assert!(
@@ -1320,7 +1495,7 @@ on_both_backends! {
                 .collect();
             line += batch.len();
             store
-                .upsert_places_for_job(&job.id, &batch, &[], line)
+                .upsert_places_for_job(&job.id, &worker(), &batch, &[], line)
                 .await
                 .unwrap();
         }

@@ -14,7 +14,7 @@ pub struct ServeArgs {
     /// Listen address (default: server.addr, 127.0.0.1:8080).
     #[arg(long)]
     addr: Option<String>,
-    /// Directory for the SQLite database and spooled imports (default: server.data_dir).
+    /// Directory for the SQLite database (default: server.data_dir).
     #[arg(long)]
     data_dir: Option<PathBuf>,
 }

@@ -273,6 +273,13 @@ pub struct ImportStatus {
     pub finished_at: Option<i64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub error: Option<String>,
+    /// The server working on the job (`host:pid:random#claim`), or the last one that did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub worker: Option<String>,
+    /// While the job is unfinished: when (unix ms) another server takes it over unless its
+    /// worker renews its lease first.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lease_until: Option<i64>,
     /// The first per-line errors (see `errors_truncated`).
     pub errors: Vec<ImportLineError>,
     pub errors_truncated: bool,
@@ -299,6 +306,8 @@ pub struct Readiness {
     pub places: usize,
     /// The database: `sqlite` or `postgres`.
     pub store: String,
+    /// This server's name (`host:pid:random`), as import jobs show their `worker`.
+    pub replica: String,
     /// On PostgreSQL: how far this replica's index has followed the database's change log.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub follow: Option<FollowOut>,

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 pub struct ServerConfig {
     /// Listen address (overridden by `t2g serve --addr`).
     pub addr: String,
-    /// Directory of the SQLite database and spooled imports (`--data-dir`).
+    /// Directory of the SQLite database (`--data-dir`).
     pub data_dir: PathBuf,
     /// Requests running longer than this are answered 503.
     pub request_timeout_ms: u64,

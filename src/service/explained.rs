@@ -50,8 +50,20 @@ impl Service {
         let started = Instant::now();
         let loaded = self.loaded()?;
         let ids: Vec<i64> = hits.iter().map(|h| h.meta.id).collect();
-        let graphs =
-            tokio::runtime::Handle::current().block_on(self.place_graphs.get(&self.store, &ids))?;
+        let (graphs, graphs_unknown) = match tokio::runtime::Handle::current()
+            .block_on(self.place_graphs.get_bounded(&self.store, &ids))
+        {
+            Ok(graphs) => (graphs, false),
+            // The database is away (or too slow) and some candidate's graph is not cached:
+            // the ranking stands on the in-memory index alone, without matched objects,
+            // rather than fail or hold the CPU worker.
+            Err(ServiceError::Unavailable(why)) => {
+                tracing::warn!(error = %why, "place graphs unreadable: candidates listed without matched objects");
+                metrics::counter!("t2g_answers_without_graphs_total").increment(1);
+                (vec![None; ids.len()], true)
+            }
+            Err(e) => return Err(e),
+        };
 
         let query_phrases: Vec<String> = query.graph.nodes.iter().map(Node::phrase).collect();
         // The query's phrases and those of candidates no query has ranked before, in one call
@@ -120,7 +132,8 @@ impl Service {
                         })
                         .collect()
                 }
-                // Deleted between search and explanation: nothing corresponds.
+                // Deleted between search and explanation: nothing corresponds. Unread (the
+                // database away): how much corresponds is unknown.
                 None => {
                     if rank == 0 {
                         answer = confidence.map(|a| {
@@ -128,7 +141,7 @@ impl Service {
                                 a.confidence,
                                 &a.features,
                                 min_confidence,
-                                Some(0.0),
+                                (!graphs_unknown).then_some(0.0),
                             ))
                         });
                     }

@@ -171,7 +171,7 @@ impl Service {
             )
         })
         .await??;
-        imports::sweep_spool(self).await?;
+        imports::adopt_spooled_uploads(self).await?;
         // Read before the rebuild: changes committed meanwhile are applied again (harmless).
         let followed_from = self.store.latest_change().await?;
         let engine = index::rebuild(self, &models).await?;
@@ -195,7 +195,11 @@ impl Service {
             anyhow::bail!("the service was already loaded");
         }
         tokio::spawn(self.clone().follow_changes(followed_from));
-        imports::resume_unfinished(self).await?;
+        if !self.store.is_shared() {
+            // A SQLite file has one server: the leases in it are its previous process's.
+            self.store.release_all_leases().await?;
+        }
+        tokio::spawn(self.clone().claim_jobs());
         Ok(())
     }
 
@@ -228,6 +232,12 @@ impl Service {
                 let changes = crate::store::now_ms() - CHANGE_LOG_KEEP_MS;
                 if let Err(e) = pruning.store.prune_changes(changes).await {
                     tracing::warn!(error = %e, "pruning the change log failed");
+                }
+                let uploads = crate::store::now_ms() - imports::ORPHAN_UPLOAD_MS;
+                match pruning.store.sweep_uploads(uploads).await {
+                    Ok(0) => {}
+                    Ok(n) => tracing::info!(chunks = n, "removed uploads cut off by a dead server"),
+                    Err(e) => tracing::warn!(error = %e, "sweeping cut-off uploads failed"),
                 }
             }
         });

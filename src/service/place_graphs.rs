@@ -3,7 +3,9 @@
 
 use std::collections::HashMap;
 use std::num::NonZeroUsize;
+use std::sync::atomic::{AtomicI64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
+use std::time::Duration;
 
 use lru::LruCache;
 use serde::{Deserialize, Serialize};
@@ -60,7 +62,16 @@ impl PlaceGraph {
 /// to a connection's worker thread and the place rows' overflow pages).
 pub struct PlaceGraphCache {
     entries: Mutex<Entries>,
+    /// Until when (unix ms) [`PlaceGraphCache::get_bounded`] does not try the database, after
+    /// it was found unreachable.
+    unreadable_until: AtomicI64,
 }
+
+/// How long a query waits for place graphs it has not cached; past it, or with the database
+/// away, it is answered without matched objects (see `rank_matches`).
+const BOUNDED_READ: Duration = Duration::from_millis(250);
+/// How long the database is not tried again for a query once found unreachable.
+const UNREADABLE_MS: i64 = 5_000;
 
 struct Entries {
     graphs: LruCache<i64, Arc<PlaceGraph>>,
@@ -78,6 +89,7 @@ impl Default for PlaceGraphCache {
                 ),
                 generation: 0,
             }),
+            unreadable_until: AtomicI64::new(0),
         }
     }
 }
@@ -127,6 +139,38 @@ impl PlaceGraphCache {
             }
         }
         Ok(out)
+    }
+
+    /// [`Self::get`] for a query on a CPU worker, which must not wait on a database that is
+    /// away: uncached graphs are read within 250 ms or not at all
+    /// ([`ServiceError::Unavailable`]), and for 5 s after a failed read, not tried.
+    pub async fn get_bounded(
+        &self,
+        store: &Store,
+        ids: &[i64],
+    ) -> Result<Vec<Option<Arc<PlaceGraph>>>, ServiceError> {
+        let unreadable = || ServiceError::Unavailable("the database was unreachable".into());
+        if crate::store::now_ms() < self.unreadable_until.load(Ordering::Relaxed) {
+            // Cached graphs still serve; only a miss needs the database.
+            let entries = self.lock();
+            if ids.iter().all(|id| entries.graphs.contains(id)) {
+                drop(entries);
+                return self.get(store, ids).await;
+            }
+            return Err(unreadable());
+        }
+        let result = match tokio::time::timeout(BOUNDED_READ, self.get(store, ids)).await {
+            Ok(result) => result,
+            Err(_) => Err(ServiceError::Unavailable(format!(
+                "no place graphs within {} ms",
+                BOUNDED_READ.as_millis()
+            ))),
+        };
+        if let Err(ServiceError::Unavailable(_)) = &result {
+            self.unreadable_until
+                .store(crate::store::now_ms() + UNREADABLE_MS, Ordering::Relaxed);
+        }
+        result
     }
 
     /// Forgets the graph of place `id`: call after a change of the place is committed.

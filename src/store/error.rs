@@ -28,6 +28,10 @@ pub enum StoreError {
     /// A row with this identity already exists (e.g. a reused query id).
     #[error("{what} already exists")]
     Conflict { what: String },
+    /// A job's batch from a worker that no longer holds the job's lease (another took it
+    /// over), or for a job no longer queued or running: nothing was written.
+    #[error("{0}")]
+    LeaseLost(String),
     /// The database server cannot be reached (PostgreSQL down, or every connection busy).
     #[error("database unavailable: {0}")]
     Unavailable(String),
@@ -47,6 +51,11 @@ impl StoreError {
     pub fn is_unavailable(&self) -> bool {
         match self {
             StoreError::Unavailable(_) => true,
+            // PostgreSQL's SQLSTATE classes 08 (connection exception) and 57 (operator
+            // intervention: the server shutting down or restarting) say the same.
+            StoreError::Sqlx(sqlx::Error::Database(db)) => db
+                .code()
+                .is_some_and(|c| c.starts_with("08") || c.starts_with("57")),
             StoreError::Sqlx(e) => matches!(
                 e,
                 sqlx::Error::Io(_)

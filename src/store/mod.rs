@@ -41,7 +41,7 @@ pub use changes::{CHANGE_CHANNEL, ChangeListener, PlaceChange};
 pub use connect::DB_FILE_NAME;
 pub use error::StoreError;
 pub use index::{IndexRow, PlaceViews};
-pub use jobs::{Job, JobLineError, JobStatus, NewJob};
+pub use jobs::{Job, JobLineError, JobStatus, Lease, NewJob, UPLOAD_IN_DATABASE, UploadChunk};
 pub use json_text::JsonText;
 pub use listing::{PlaceFilter, PlacePage, PlaceSummary};
 pub use matches::{MATCH_GRAPH_SLACK_MS, MatchGraph, NewMatch, NewQuery, StoredMatch};
@@ -60,6 +60,9 @@ pub struct StoreConfig {
     pub busy_timeout_ms: u64,
     /// The size of the read pool (SQLite: read-only connections to the file).
     pub read_connections: u32,
+    /// How long an import job stays with a server that stopped renewing its claim (killed,
+    /// cut off from the database) before another server takes it over.
+    pub job_lease_ms: u64,
 }
 
 impl Default for StoreConfig {
@@ -68,6 +71,7 @@ impl Default for StoreConfig {
             url: None,
             busy_timeout_ms: 5000,
             read_connections: 4,
+            job_lease_ms: 10_000,
         }
     }
 }
@@ -113,6 +117,9 @@ struct Dialect {
     greatest: &'static str,
     /// Orders jobs created in the same millisecond as they were created.
     job_order: &'static str,
+    /// Ends the subquery that picks a job to claim: servers claiming at once skip each
+    /// other's candidates. SQLite's one writer serialises claims already.
+    skip_locked: &'static str,
     /// Run before a transaction adds to the change log (and held until it commits), so that
     /// change numbers follow commit order; also wakes the followers at commit.
     change_lock: Option<&'static str>,
@@ -151,7 +158,7 @@ mod backends {
 
                 use crate::geo::{Location, haversine_m};
                 use crate::store::hash::content_hash;
-                use crate::store::jobs::{JOB_COLUMNS, JobRow};
+                use crate::store::jobs::{JOB_COLUMNS, JobRow, Lease, UploadChunk};
                 use crate::store::listing::{BoundingBox, SCAN_BATCH, SummaryRow, radius_filter};
                 use crate::store::matches::{MATCH_GRAPH_SLACK_MS, row_chunks};
                 use crate::store::places::{count_items, hashed_content, validate};
@@ -182,6 +189,7 @@ mod backends {
             begin_write: "BEGIN IMMEDIATE",
             greatest: "MAX",
             job_order: "created_at, rowid",
+            skip_locked: "",
             // One writer at a time already.
             change_lock: None,
         }
@@ -193,6 +201,7 @@ mod backends {
             begin_write: "BEGIN",
             greatest: "GREATEST",
             job_order: "created_at, seq",
+            skip_locked: " FOR UPDATE SKIP LOCKED",
             change_lock: Some(
                 "SELECT pg_advisory_xact_lock(7243001), pg_notify('t2g_place_changes', '')"
             ),
@@ -202,12 +211,18 @@ mod backends {
 
 impl Store {
     /// Opens (creating if needed) the database of `config.url`, or `data_dir/t2g.sqlite`
-    /// without one, and applies pending migrations. `data_dir` also holds spooled uploads.
+    /// without one, and applies pending migrations.
     pub async fn open(data_dir: &Path, config: &StoreConfig) -> Result<Store, StoreError> {
         if config.read_connections == 0 {
             return Err(StoreError::Invalid(
                 "store.read_connections must be at least 1".into(),
             ));
+        }
+        if !(500..=3_600_000).contains(&config.job_lease_ms) {
+            return Err(StoreError::Invalid(format!(
+                "store.job_lease_ms must be within [500, 3600000], got {}",
+                config.job_lease_ms
+            )));
         }
         std::fs::create_dir_all(data_dir).map_err(|source| StoreError::Io {
             path: data_dir.to_path_buf(),
@@ -240,6 +255,12 @@ impl Store {
             Backend::Sqlite(_) => "sqlite",
             Backend::Postgres(_) => "postgres",
         }
+    }
+
+    /// Whether several servers may share the database (PostgreSQL), rather than one owning
+    /// it (a SQLite file).
+    pub fn is_shared(&self) -> bool {
+        matches!(self.backend, Backend::Postgres(_))
     }
 
     /// The SQLite database file, when the store is one.

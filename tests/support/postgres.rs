@@ -98,8 +98,10 @@ impl Postgres {
                 "-c",
                 &format!("unix_socket_directories={}", self._dir.path().display()),
             ])
-            // A test database: durability is not what is tested.
-            .args(["-c", "fsync=off", "-c", "synchronous_commit=off"])
+            // A test database: it need not survive the machine, only a killed server, so
+            // no fsync; but a commit is on its way to the disk (the OS's cache) before it is
+            // acknowledged, as in production: tests kill this server and count what stayed.
+            .args(["-c", "fsync=off", "-c", "synchronous_commit=on"])
             .args(["-c", "full_page_writes=off", "-c", "max_connections=200"])
             .stdin(Stdio::null())
             .stdout(log.try_clone().expect("log"))

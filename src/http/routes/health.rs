@@ -39,7 +39,8 @@ pub async fn readyz(State(service): State<Arc<Service>>) -> impl IntoResponse {
             ready,
             places,
             store: service.store.backend_name().to_owned(),
-            follow: (service.store.backend_name() == "postgres").then(|| {
+            replica: service.imports.replica().to_owned(),
+            follow: service.store.is_shared().then(|| {
                 use std::sync::atomic::Ordering::Relaxed;
                 crate::service::api::FollowOut {
                     applied: service.follow.applied.load(Relaxed),

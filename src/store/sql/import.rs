@@ -3,6 +3,7 @@
 pub(crate) async fn upsert_places_for_job(
     p: &P,
     job_id: &str,
+    lease: &Lease,
     places: &[(usize, NewPlace)],
     errors: &[(usize, String)],
     next_line: usize,
@@ -10,13 +11,31 @@ pub(crate) async fn upsert_places_for_job(
     let next_line = to_i64(next_line, "next_line")?;
     let now = now_ms();
     let mut tx = p.writer.begin_with(DIALECT.begin_write).await?;
-    let previous: Option<(i64,)> =
-        sqlx::query_as("SELECT next_line FROM import_jobs WHERE id = $1")
-            .bind(job_id)
-            .fetch_optional(&mut *tx)
-            .await?;
+    // First, so that the job's row stays locked until the commit: a server taking the job
+    // over waits for (or skips) this batch instead of interleaving with it.
+    let previous: Option<(i64,)> = sqlx::query_as(
+        "UPDATE import_jobs SET lease_until = $1 WHERE id = $2 AND lease_owner = $3 \
+         AND status IN ('queued', 'running') RETURNING next_line",
+    )
+    .bind(lease.until())
+    .bind(job_id)
+    .bind(&lease.owner)
+    .fetch_optional(&mut *tx)
+    .await?;
     let Some((previous,)) = previous else {
-        return Err(StoreError::not_found(format!("job {job_id}")));
+        let now: Option<(String, Option<String>)> =
+            sqlx::query_as("SELECT status, lease_owner FROM import_jobs WHERE id = $1")
+                .bind(job_id)
+                .fetch_optional(&mut *tx)
+                .await?;
+        return Err(match now {
+            None => StoreError::not_found(format!("job {job_id}")),
+            Some((status, owner)) => StoreError::LeaseLost(format!(
+                "job {job_id} is {status} and leased by {}, not {}: the batch was not written",
+                owner.as_deref().unwrap_or("nobody"),
+                lease.owner
+            )),
+        });
     };
 
     let mut outcomes = Vec::with_capacity(places.len());
