@@ -152,9 +152,11 @@ impl PlaceGraphCache {
         let unreadable = || ServiceError::Unavailable("the database was unreachable".into());
         if crate::store::now_ms() < self.unreadable_until.load(Ordering::Relaxed) {
             // Cached graphs still serve; only a miss needs the database.
-            let entries = self.lock();
-            if ids.iter().all(|id| entries.graphs.contains(id)) {
-                drop(entries);
+            let all_cached = {
+                let entries = self.lock();
+                ids.iter().all(|id| entries.graphs.contains(id))
+            };
+            if all_cached {
                 return self.get(store, ids).await;
             }
             return Err(unreadable());
