@@ -175,9 +175,10 @@ fn bench(c: &mut Criterion) {
             n => synthetic(&data, n, 1),
         };
         let n = places.len();
+        let ids: Vec<i64> = places.iter().map(|p| p.meta.id).collect();
         // The engine's build alone (the service's start-up after reading SQLite).
         let started = std::time::Instant::now();
-        let engine = Engine::build(config.clone(), 1024, true, places).expect("engine");
+        let mut engine = Engine::build(config.clone(), 1024, true, places).expect("engine");
         let build_s = started.elapsed().as_secs_f64();
         let f = SearchFilter::default();
         let mut identical = 0;
@@ -244,6 +245,34 @@ fn bench(c: &mut Criterion) {
             });
         }
         group.finish();
+
+        // Compaction after deleting a quarter of the places. The service builds the copy
+        // from a read hold (queries go on) and swaps it in; compacting in place held the
+        // write lock, and every query waited, for the whole rebuild.
+        for id in ids.iter().step_by(4) {
+            engine.remove(*id);
+        }
+        engine.refresh();
+        let mut build_ms = Vec::new();
+        let mut swap_us = Vec::new();
+        for _ in 0..3 {
+            let t = std::time::Instant::now();
+            let copy = black_box(engine.compacted());
+            build_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            let mut held = engine.compacted();
+            let t = std::time::Instant::now();
+            let old = std::mem::replace(&mut held, copy);
+            swap_us.push(t.elapsed().as_secs_f64() * 1e6);
+            drop(old);
+        }
+        eprintln!(
+            "search bench: {n} places, {} removed: compaction built beside the queries in a \
+             median {:.0} ms (the write hold compacting in place took as long); the swap holds \
+             the write lock {:.1} µs",
+            ids.len().div_ceil(4),
+            median(build_ms),
+            median(swap_us),
+        );
     }
 }
 

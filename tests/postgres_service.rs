@@ -232,15 +232,21 @@ async fn a_replica_follows_the_writes_of_another() {
         )
         .await;
     assert_eq!(status, 201, "{placed}");
-    wait_places(&b, 11).await;
+    // `consistent=true` waits for B to follow what was committed before the query: the
+    // place is found at once, without polling.
     let (status, out) = b
         .post_json(
-            "/queries",
+            "/queries?consistent=true",
             &json!({"text": "a blue bakery with a neon pretzel sign", "k": 3}),
         )
         .await;
     assert_eq!(status, 200, "{out}");
     assert_eq!(out["candidates"][0]["place_id"], placed["id"], "{out}");
+    wait_places(&b, 11).await;
+    let (status, problem) = b
+        .post_json("/queries?consistant=true", &json!({"text": "a bakery"}))
+        .await;
+    assert_eq!(status, 400, "a misspelt parameter is refused: {problem}");
 
     // A match answered by A is explained by B once A's match writer has stored it.
     let (_, on_a) = a

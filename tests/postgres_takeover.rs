@@ -338,8 +338,19 @@ async fn a_killed_replicas_imports_are_taken_over_without_loss_or_duplicates() {
     pg.stop();
     tokio::time::sleep(Duration::from_millis(2_000)).await;
     pg.run_server();
-    for l in load {
+    for (i, l) in load.into_iter().enumerate() {
         let (ok, other) = l.await.expect("load");
+        if !other.is_empty() {
+            for l in servers[i]
+                .log()
+                .iter()
+                .filter(|l| !l.contains("readyz") && !l.contains("slow threshold"))
+                .rev()
+                .take(40)
+            {
+                println!("server {i}: {l}");
+            }
+        }
         assert!(ok > 0, "queries answered");
         assert!(
             other.is_empty(),

@@ -321,9 +321,25 @@ fn upsert_replaces_remove_hides_and_compact_keeps_rankings() {
                 .final_score
         })
         .collect();
+    // The copy built beside the engine (what the service swaps in) holds what compacting in
+    // place gives, and says it saw the same changes.
+    let changes = engine.changes();
+    assert_eq!(changes, 2, "1 replaced and 1 removed since the build");
+    let copy = engine.compacted();
+    assert_eq!(copy.changes(), changes);
+    assert!(!copy.needs_refresh(), "the copy is ready for queries");
+    assert_eq!((copy.stats().tombstones, copy.len()), (0, 199));
+    assert_eq!(top(&copy), before);
+    assert_eq!(engine.stats().tombstones, 2, "the original is untouched");
     engine.compact();
+    assert_eq!(engine.changes(), changes);
     assert_eq!(engine.stats().tombstones, 0);
     assert_eq!(engine.len(), 199);
+    for &id in &before {
+        let a = copy.score_place(&query, id).expect("id").expect("s");
+        let b = engine.score_place(&query, id).expect("id").expect("s");
+        assert_eq!(a.final_score, b.final_score, "place {id}");
+    }
     assert_eq!(top(&engine), before);
     let scores_after: Vec<f64> = before
         .iter()

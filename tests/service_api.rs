@@ -1439,3 +1439,86 @@ async fn an_import_can_be_cancelled_and_reports_progress() {
     );
     app.stop().await;
 }
+
+/// Deleting a fifth of the places leaves tombstones in the index (HNSW cannot delete): the
+/// index is rebuilt without them in the background, swapped in whole, and queries meanwhile
+/// and after rank the same live places.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn deletes_are_compacted_in_the_background() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let app = TestApp::spawn(dir.path(), |_| {}).await;
+    let job = app.import(&fixture("traversal-small.jsonl"), None).await;
+    assert_eq!(job["done"], 10, "{job}");
+    let query = json!({"text": "a red brick church with a white steeple", "k": 10});
+    let ids = |out: &Value| -> Vec<i64> {
+        out["candidates"]
+            .as_array()
+            .expect("candidates")
+            .iter()
+            .map(|c| c["place_id"].as_i64().expect("id"))
+            .collect()
+    };
+    let (_, before) = app.post_json("/queries", &query).await;
+    let deleted: Vec<i64> = ids(&before).into_iter().skip(1).step_by(3).collect();
+    assert_eq!(deleted.len(), 3);
+    for id in &deleted {
+        let r = app
+            .client
+            .delete(app.url(&format!("/places/{id}")))
+            .send()
+            .await
+            .expect("delete");
+        assert_eq!(r.status(), 204);
+        let (status, out) = app.post_json("/queries", &query).await;
+        assert_eq!(status, 200, "{out}");
+        assert!(!ids(&out).contains(id), "a deleted place is never returned");
+    }
+    let metric = |text: &str, name: &str| -> Option<f64> {
+        text.lines()
+            .find(|l| l.starts_with(name))
+            .and_then(|l| l.rsplit(' ').next())
+            .and_then(|v| v.parse().ok())
+    };
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    loop {
+        let text = app
+            .client
+            .get(app.url("/metrics"))
+            .send()
+            .await
+            .expect("metrics")
+            .text()
+            .await
+            .expect("text");
+        if metric(&text, "t2g_index_tombstones") == Some(0.0)
+            && metric(&text, "t2g_index_compactions_total{outcome=\"swapped\"}").is_some()
+        {
+            break;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "not compacted: {:?}",
+            text.lines()
+                .filter(|l| l.contains("tombstones") || l.contains("compaction"))
+                .collect::<Vec<_>>()
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    let (_, after) = app.post_json("/queries", &query).await;
+    let mut live: Vec<i64> = ids(&after);
+    live.sort_unstable();
+    let mut want: Vec<i64> = ids(&before)
+        .into_iter()
+        .filter(|id| !deleted.contains(id))
+        .collect();
+    want.sort_unstable();
+    assert_eq!(live, want, "every live place, and only those");
+    let (_, ready) = app.get_json("/readyz").await;
+    assert_eq!(ready["places"], 7);
+    // The compacted index ranks as one rebuilt from the database at start-up.
+    app.stop().await;
+    let app = TestApp::spawn(dir.path(), |_| {}).await;
+    let (_, rebuilt) = app.post_json("/queries", &query).await;
+    assert_eq!(ids(&rebuilt), ids(&after), "{rebuilt}");
+    app.stop().await;
+}

@@ -1146,6 +1146,30 @@ on_both_backends! {
 
 on_both_backends! {
     #[tokio::test]
+    async fn the_change_log_numbers_writes_in_order_and_names_their_writer(db: TestDb) {
+        let store = db.open().await;
+        let named = store.clone().with_origin("replica-a");
+        assert_eq!(store.latest_change().await.unwrap(), 0);
+        let (a, _) = named.upsert_place(&place("t", "a", 1.0, 1.0)).await.unwrap();
+        let (b, _) = store.upsert_place(&place("t", "b", 2.0, 2.0)).await.unwrap();
+        assert!(named.delete_place(b.id).await.unwrap());
+        let changes = store.changes_since(0, 10).await.unwrap();
+        let seen: Vec<(i64, Option<&str>)> = changes
+            .iter()
+            .map(|c| (c.place_id, c.origin.as_deref()))
+            .collect();
+        assert_eq!(
+            seen,
+            vec![(a.id, Some("replica-a")), (b.id, None), (b.id, Some("replica-a"))]
+        );
+        assert!(changes.windows(2).all(|w| w[0].seq < w[1].seq));
+        assert_eq!(store.latest_change().await.unwrap(), changes[2].seq);
+        assert_eq!(store.changes_since(changes[1].seq, 10).await.unwrap(), changes[2..]);
+    }
+}
+
+on_both_backends! {
+    #[tokio::test]
     async fn a_failing_batch_commits_nothing(db: TestDb) {
         let store = db.open().await;
         let job = store.create_job(&new_job("x")).await.unwrap();

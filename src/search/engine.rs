@@ -210,6 +210,9 @@ pub struct Engine {
     /// Whether `maxima` predate the last change to the groups or the sparse weights.
     maxima_stale: bool,
     tombstones: usize,
+    /// Counts upserts and removals: a copy built from this engine (see
+    /// [`Engine::compacted`]) may replace it only if none came in between.
+    changes: u64,
 }
 
 /// Per sparse index, the groups' term maxima.
@@ -263,6 +266,7 @@ impl Engine {
             maxima: Maxima::default(),
             maxima_stale: true,
             tombstones: 0,
+            changes: 0,
         }
     }
 
@@ -367,6 +371,7 @@ impl Engine {
     /// Adds a place, replacing (tombstoning) an earlier version with the same id.
     pub fn upsert(&mut self, place: IndexedPlace) -> Result<(), EngineError> {
         self.check_embedding(&place.embedding)?;
+        self.changes += 1;
         if let Some(old) = self.by_id.get(&place.meta.id).copied() {
             self.tombstone(old);
         }
@@ -390,6 +395,7 @@ impl Engine {
     pub fn remove(&mut self, id: i64) -> bool {
         match self.by_id.remove(&id) {
             Some(slot) => {
+                self.changes += 1;
                 self.tombstone(slot);
                 true
             }
@@ -417,8 +423,23 @@ impl Engine {
         }
     }
 
-    /// Rebuilds every structure without tombstones.
+    /// Rebuilds every structure without tombstones, in place.
     pub fn compact(&mut self) {
+        let changes = self.changes;
+        *self = self.compacted();
+        self.changes = changes;
+    }
+
+    /// How many upserts and removals this engine has seen: equal before and after building a
+    /// [`Engine::compacted`] copy, the copy holds the same places.
+    pub fn changes(&self) -> u64 {
+        self.changes
+    }
+
+    /// A copy of this engine without its tombstones, refreshed, built from a shared borrow:
+    /// queries go on reading this engine meanwhile, and the copy replaces it in one move
+    /// (`*engine = copy`) when [`Engine::changes`] has not moved.
+    pub fn compacted(&self) -> Engine {
         let keep: Vec<usize> = (0..self.metas.len()).filter(|&s| self.live[s]).collect();
         let mut dense = DenseIndex::new(
             self.dim(),
@@ -431,29 +452,36 @@ impl Engine {
             .map(|&s| self.dense.embedding(s).to_vec())
             .collect();
         dense.extend(&embeddings);
-        self.sketch = Sketch::fit(&dense, sketch::RANK);
-        self.groups = Groups::new(self.dim(), &self.config.hnsw);
-        self.groups.form(&dense);
-        self.maxima_stale = true;
-        self.lexical = self.lexical.compacted(&keep);
-        self.views = self.views.compacted(&keep);
-        self.rerank = self.rerank.compacted(&keep);
-        self.grid = self.grid.compacted(&keep, |s| self.metas[s].location);
-        self.structural = self.structural.compacted(&keep, &self.sp);
-        self.metas = keep.iter().map(|&s| self.metas[s].clone()).collect();
-        self.sp = keep
-            .iter()
-            .map(|&s| std::mem::take(&mut self.sp[s]))
-            .collect();
-        self.live = vec![true; keep.len()];
-        self.by_id = self
-            .metas
-            .iter()
-            .enumerate()
-            .map(|(slot, m)| (m.id, slot))
-            .collect();
-        self.dense = dense;
-        self.tombstones = 0;
+        let sketch = Sketch::fit(&dense, sketch::RANK);
+        let mut groups = Groups::new(self.dim(), &self.config.hnsw);
+        groups.form(&dense);
+        let metas: Vec<PlaceMeta> = keep.iter().map(|&s| self.metas[s].clone()).collect();
+        let mut engine = Engine {
+            config: self.config.clone(),
+            labelled: self.labelled,
+            lexical: self.lexical.compacted(&keep),
+            views: self.views.compacted(&keep),
+            rerank: self.rerank.compacted(&keep),
+            grid: self.grid.compacted(&keep, |s| self.metas[s].location),
+            structural: self.structural.compacted(&keep, &self.sp),
+            sp: keep.iter().map(|&s| self.sp[s].clone()).collect(),
+            live: vec![true; keep.len()],
+            by_id: metas
+                .iter()
+                .enumerate()
+                .map(|(slot, m)| (m.id, slot))
+                .collect(),
+            metas,
+            dense,
+            groups,
+            sketch,
+            maxima: Maxima::default(),
+            maxima_stale: true,
+            tombstones: 0,
+            changes: self.changes,
+        };
+        engine.refresh();
+        engine
     }
 
     /// True when lexical weights must be recomputed ([`Engine::refresh`]) before searching,

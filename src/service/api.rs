@@ -317,6 +317,16 @@ pub struct Readiness {
 
 #[derive(Debug, Clone, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
+pub struct QueryParams {
+    /// Wait (up to 5 s, then 503) until this replica's index holds every write committed to
+    /// the database before the query, through any replica. Writes through the same server
+    /// are queryable once acknowledged either way; on SQLite this never waits.
+    pub consistent: Option<bool>,
+}
+
+#[derive(Debug, Clone, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
 pub struct ExplainParams {
     /// `json` (default), `dot` (Graphviz) or `svg` (a drawing laid out by the server).
     pub format: Option<String>,

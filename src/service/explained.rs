@@ -50,9 +50,10 @@ impl Service {
         let started = Instant::now();
         let loaded = self.loaded()?;
         let ids: Vec<i64> = hits.iter().map(|h| h.meta.id).collect();
-        let (graphs, graphs_unknown) = match tokio::runtime::Handle::current()
-            .block_on(self.place_graphs.get_bounded(&self.store, &ids))
-        {
+        let (graphs, graphs_unknown) = match tokio::runtime::Handle::current().block_on(
+            self.place_graphs
+                .get_bounded(&self.store, &ids, &self.db_breaker),
+        ) {
             Ok(graphs) => (graphs, false),
             // The database is away (or too slow) and some candidate's graph is not cached:
             // the ranking stands on the in-memory index alone, without matched objects,

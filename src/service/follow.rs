@@ -14,6 +14,7 @@ use std::sync::atomic::{AtomicI64, Ordering};
 use std::time::Duration;
 
 use super::Service;
+use super::error::ServiceError;
 use super::places::timed_refresh;
 use crate::graph::SceneGraph;
 use crate::search::IndexedPlace;
@@ -32,11 +33,46 @@ pub struct FollowState {
     pub applied: AtomicI64,
     /// The newest change seen in the log.
     pub latest: AtomicI64,
+    /// Woken whenever `applied` moves (queries with `consistent=true` wait on it).
+    moved: tokio::sync::Notify,
 }
 
 impl FollowState {
     pub fn behind(&self) -> i64 {
         (self.latest.load(Ordering::Relaxed) - self.applied.load(Ordering::Relaxed)).max(0)
+    }
+
+    fn set_applied(&self, seq: i64) {
+        self.applied.store(seq, Ordering::SeqCst);
+        self.moved.notify_waiters();
+    }
+}
+
+impl Service {
+    /// For a query with `consistent=true`: waits until this replica's index holds every
+    /// change committed to the database when the query came, by any replica, or fails after
+    /// `limit` (503). A SQLite file has this server's writes only, and each is in the index
+    /// before it is acknowledged: nothing to wait for.
+    pub async fn wait_consistent(&self, limit: Duration) -> Result<(), ServiceError> {
+        if !self.store.is_shared() {
+            return Ok(());
+        }
+        let head = self.store.latest_change().await?;
+        let deadline = tokio::time::Instant::now() + limit;
+        loop {
+            let moved = self.follow.moved.notified();
+            let applied = self.follow.applied.load(Ordering::SeqCst);
+            if applied >= head {
+                return Ok(());
+            }
+            if tokio::time::timeout_at(deadline, moved).await.is_err() {
+                return Err(ServiceError::Unavailable(format!(
+                    "consistent=true: this replica's index reached change {applied} of \
+                     {head} within {} ms; retry, or query without consistent",
+                    limit.as_millis()
+                )));
+            }
+        }
     }
 }
 
@@ -52,7 +88,7 @@ impl Service {
                 None
             }
         };
-        self.follow.applied.store(applied, Ordering::Relaxed);
+        self.follow.set_applied(applied);
         loop {
             match &mut listener {
                 Some(l) => {
@@ -83,7 +119,7 @@ impl Service {
             };
             self.apply_changes(&changes).await?;
             *applied = last;
-            self.follow.applied.store(last, Ordering::Relaxed);
+            self.follow.set_applied(last);
         }
         metrics::gauge!("t2g_follow_behind").set(self.follow.behind() as f64);
         Ok(())
@@ -94,9 +130,19 @@ impl Service {
         let Ok(loaded) = self.loaded() else {
             return Ok(());
         };
-        let mut ids: Vec<i64> = changes.iter().map(|c| c.place_id).collect();
+        // This server's own writes are in its index already (indexed before they were
+        // acknowledged); indexing them again would only leave tombstones.
+        let own = self.imports.replica();
+        let mut ids: Vec<i64> = changes
+            .iter()
+            .filter(|c| c.origin.as_deref() != Some(own))
+            .map(|c| c.place_id)
+            .collect();
         ids.sort_unstable();
         ids.dedup();
+        if ids.is_empty() {
+            return Ok(());
+        }
         let model_id = loaded.models.model_id.clone();
         let rows: Vec<IndexRow<serde_json::Value>> =
             self.store.index_rows_of(&ids, &model_id).await?;
@@ -133,6 +179,13 @@ impl Service {
         let stored = tokio::task::spawn_blocking(move || service.index_followed(places, &gone))
             .await
             .map_err(|e| StoreError::Invalid(format!("following: {e}")))?;
+        if let Some(ratio) = self
+            .loaded()
+            .ok()
+            .and_then(|l| l.engine.try_read().ok().map(|e| e.tombstone_ratio()))
+        {
+            self.compact_soon(ratio);
+        }
         for (id, embedding) in stored {
             self.store.put_embedding(id, &model_id, &embedding).await?;
         }
@@ -193,10 +246,6 @@ impl Service {
             if let Err(e) = engine.upsert(place) {
                 tracing::error!(error = %e, "indexing a followed place failed");
             }
-        }
-        // HNSW cannot delete: rebuilt once tombstones are a fifth of the index.
-        if engine.tombstone_ratio() > 0.2 {
-            engine.compact();
         }
         timed_refresh(&mut engine);
         loaded.record_len(&engine);

@@ -450,12 +450,15 @@ impl Service {
         // lane: the next query finds the index current instead of rebuilding it on its own
         // time (see `index_places`).
         let indexed: Vec<(i64, _)> = ids.iter().map(|(id, _)| *id).zip(prepared).collect();
-        self.cpu_in(Lane::Background, move |s| {
-            let batch: Vec<(i64, &PreparedPlace)> =
-                indexed.iter().map(|(id, p)| (*id, p)).collect();
-            s.index_places(&batch, true)
-        })
-        .await?;
+        let tombstones = self
+            .cpu_in(Lane::Background, move |s| {
+                let batch: Vec<(i64, &PreparedPlace)> =
+                    indexed.iter().map(|(id, p)| (*id, p)).collect();
+                s.index_places(&batch, true)
+            })
+            .await?;
+        // Re-imported places leave their earlier versions behind as tombstones.
+        self.compact_soon(tombstones);
         metrics::counter!("t2g_import_lines_total", "outcome" => "ok").increment(rows.len() as u64);
         metrics::counter!("t2g_import_lines_total", "outcome" => "error")
             .increment(errors.len() as u64);

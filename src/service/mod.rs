@@ -6,8 +6,10 @@
 //! opens the database, [`Service::load`] does the rest.
 
 pub mod api;
+pub mod compaction;
 pub mod config;
 pub mod cpu_pool;
+pub mod db_breaker;
 pub mod embed_queue;
 pub mod error;
 pub mod explained;
@@ -95,6 +97,9 @@ pub struct Service {
     pub place_graphs: place_graphs::PlaceGraphCache,
     /// How far the index has followed other replicas' writes (PostgreSQL).
     pub follow: follow::FollowState,
+    pub compaction: compaction::Compaction,
+    /// What CPU workers may wait for from the database (caches read on them).
+    pub db_breaker: Arc<db_breaker::DbBreaker>,
     loaded: OnceLock<Loaded>,
     load_error: OnceLock<String>,
     started: Instant,
@@ -103,7 +108,11 @@ pub struct Service {
 impl Service {
     /// Opens the database and sets up the clients; models and index come with [`Self::load`].
     pub async fn open(config: Config) -> anyhow::Result<Arc<Self>> {
-        let store = Store::open(&config.server.data_dir, &config.store).await?;
+        let imports = imports::ImportRunner::default();
+        // Changes it logs name this server, so that its follower skips its own writes.
+        let store = Store::open(&config.server.data_dir, &config.store)
+            .await?
+            .with_origin(imports.replica());
         let builder = PlaceBuilder::from_config(&config.graph)?;
         let captioner = if config.vlm.base_url.trim().is_empty() {
             None
@@ -145,11 +154,13 @@ impl Service {
                     max_wait: Duration::from_millis(config.server.max_queue_wait_ms),
                 },
             )?,
-            imports: imports::ImportRunner::default(),
+            imports,
             matches,
             embed_queue: embed_queue::EmbedQueue::default(),
             place_graphs: place_graphs::PlaceGraphCache::default(),
             follow: follow::FollowState::default(),
+            compaction: compaction::Compaction::default(),
+            db_breaker: Arc::default(),
             loaded: OnceLock::new(),
             load_error: OnceLock::new(),
             started: Instant::now(),
@@ -168,6 +179,7 @@ impl Service {
                 &this.config.search,
                 this.store.clone(),
                 handle,
+                this.db_breaker.clone(),
             )
         })
         .await??;

@@ -6,12 +6,13 @@
 //! `Handle::block_on`, which is only allowed off the async worker threads).
 
 use std::path::Path;
-use std::sync::atomic::{AtomicI64, Ordering};
+use std::sync::Arc;
 
 use anyhow::Context;
 use sha2::{Digest, Sha256};
 use tokio::runtime::Handle;
 
+use super::db_breaker::DbBreaker;
 use crate::encode::gat::{
     EncoderFeatures, FirstLayerCache, GatEncoder, GatInference, PhraseFeatures,
 };
@@ -28,34 +29,8 @@ pub struct StoreBackedEncoder {
     inner: OnnxPhraseEncoder,
     store: Store,
     handle: Handle,
-    /// Until when (unix ms) the table is bypassed, after the database was found unreachable:
-    /// a query's CPU worker must not wait on a dead database for what is only a cache.
-    bypass_until: AtomicI64,
-}
-
-/// How long the phrase table is bypassed once the database is found unreachable.
-const TABLE_BYPASS_MS: i64 = 5_000;
-/// A table read slower than this (a few ms when the database is there) counts as the
-/// database being unreachable: without the bound, a dead database would hold the CPU
-/// worker for the pool's whole acquire timeout, and queries behind it would be shed. Writes
-/// are given up after as long.
-const TABLE_READ_TIMEOUT: std::time::Duration = std::time::Duration::from_millis(250);
-
-impl StoreBackedEncoder {
-    fn bypassed(&self) -> bool {
-        crate::store::now_ms() < self.bypass_until.load(Ordering::Relaxed)
-    }
-
-    /// Notes a failed table access; an unreachable database opens the bypass.
-    fn failed(&self, what: &str, e: &dyn std::fmt::Display, unavailable: bool) {
-        if unavailable {
-            self.bypass_until
-                .store(crate::store::now_ms() + TABLE_BYPASS_MS, Ordering::Relaxed);
-            tracing::warn!(error = %e, "phrase table {what} failed: the database is unreachable, encoding without the table for {TABLE_BYPASS_MS} ms");
-        } else {
-            tracing::warn!(error = %e, "phrase table {what} failed");
-        }
-    }
+    /// Bounds what a CPU worker waits for the table (see [`DbBreaker`]).
+    breaker: Arc<DbBreaker>,
 }
 
 impl PhraseEncoder for StoreBackedEncoder {
@@ -68,26 +43,20 @@ impl PhraseEncoder for StoreBackedEncoder {
     }
 
     fn encode(&self, phrases: &[&str]) -> Result<Vec<Vec<f32>>, EncodeError> {
-        if self.bypassed() {
+        if self.breaker.is_open() {
             metrics::counter!("t2g_phrase_table_total", "outcome" => "bypassed")
                 .increment(phrases.len() as u64);
             return self.inner.encode(phrases);
         }
         let owned: Vec<String> = phrases.iter().map(|p| (*p).to_owned()).collect();
-        let read = tokio::time::timeout(
-            TABLE_READ_TIMEOUT,
-            self.store.phrase_vectors(self.id(), &owned),
-        );
         // The table is a cache: a read failure costs time, not correctness.
+        let read = self
+            .breaker
+            .call(self.store.phrase_vectors(self.id(), &owned));
         let mut found = match self.handle.block_on(read) {
-            Ok(Ok(found)) => found,
-            Ok(Err(e)) => {
-                self.failed("read", &e, e.is_unavailable());
-                Default::default()
-            }
-            Err(_) => {
-                let why = format!("no answer within {} ms", TABLE_READ_TIMEOUT.as_millis());
-                self.failed("read", &why, true);
+            Ok(found) => found,
+            Err(e) => {
+                tracing::warn!(error = %e, "phrase table read failed");
                 Default::default()
             }
         };
@@ -108,21 +77,11 @@ impl PhraseEncoder for StoreBackedEncoder {
                 .map(|p| (*p).to_owned())
                 .zip(vectors)
                 .collect();
-            if !self.bypassed() {
-                let write = tokio::time::timeout(
-                    TABLE_READ_TIMEOUT,
-                    self.store.put_phrase_vectors(self.id(), &rows),
-                );
-                match self.handle.block_on(write) {
-                    Ok(Ok(())) => {}
-                    Ok(Err(e)) => self.failed("write", &e, e.is_unavailable()),
-                    // Given up (the vectors are in the memory cache): a write that waits this
-                    // long waits for a database that is away or a writer held by an import.
-                    Err(_) => {
-                        let why = format!("no answer within {} ms", TABLE_READ_TIMEOUT.as_millis());
-                        self.failed("write", &why, false);
-                    }
-                }
+            let write = self
+                .breaker
+                .call(self.store.put_phrase_vectors(self.id(), &rows));
+            if let Err(e) = self.handle.block_on(write) {
+                tracing::warn!(error = %e, "phrase table write failed");
             }
             found.extend(rows);
         }
@@ -218,6 +177,7 @@ impl Models {
         search: &SearchConfig,
         store: Store,
         handle: Handle,
+        breaker: Arc<DbBreaker>,
     ) -> anyhow::Result<Self> {
         let ranker = load_ranker(config, search)?;
         let confidence = load_confidence(config, search)?;
@@ -244,7 +204,7 @@ impl Models {
             inner: encoder,
             store,
             handle,
-            bypass_until: AtomicI64::new(0),
+            breaker,
         };
         let features = EncoderFeatures(CachedEncoder::new(backed, config.phrase_cache_capacity));
         let gat = GatEncoder::load_for(&config.gat_dir, &features)

@@ -3,20 +3,19 @@
 
 use std::collections::HashMap;
 use std::num::NonZeroUsize;
-use std::sync::atomic::{AtomicI64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
-use std::time::Duration;
 
 use lru::LruCache;
 use serde::{Deserialize, Serialize};
 
+use super::db_breaker::{DbBreaker, Skipped};
 use super::error::ServiceError;
 use crate::graph::{Node, SceneGraph};
 use crate::search::alpha::AlphaChoice;
 use crate::search::confidence::AnswerConfidence;
 use crate::search::rerank::RankBreakdown;
 use crate::search::{PlaceMeta, ScoreBreakdown};
-use crate::store::Store;
+use crate::store::{Store, StoreError};
 
 /// Place graphs kept parsed in memory.
 const PLACE_GRAPHS_CACHED: usize = 4096;
@@ -62,16 +61,7 @@ impl PlaceGraph {
 /// to a connection's worker thread and the place rows' overflow pages).
 pub struct PlaceGraphCache {
     entries: Mutex<Entries>,
-    /// Until when (unix ms) [`PlaceGraphCache::get_bounded`] does not try the database, after
-    /// it was found unreachable.
-    unreadable_until: AtomicI64,
 }
-
-/// How long a query waits for place graphs it has not cached; past it, or with the database
-/// away, it is answered without matched objects (see `rank_matches`).
-const BOUNDED_READ: Duration = Duration::from_millis(250);
-/// How long the database is not tried again for a query once found unreachable.
-const UNREADABLE_MS: i64 = 5_000;
 
 struct Entries {
     graphs: LruCache<i64, Arc<PlaceGraph>>,
@@ -89,7 +79,6 @@ impl Default for PlaceGraphCache {
                 ),
                 generation: 0,
             }),
-            unreadable_until: AtomicI64::new(0),
         }
     }
 }
@@ -142,37 +131,40 @@ impl PlaceGraphCache {
     }
 
     /// [`Self::get`] for a query on a CPU worker, which must not wait on a database that is
-    /// away: uncached graphs are read within 250 ms or not at all
-    /// ([`ServiceError::Unavailable`]), and for 5 s after a failed read, not tried.
+    /// away: uncached graphs are read through `breaker` (within its wait, or not at all:
+    /// [`ServiceError::Unavailable`]).
     pub async fn get_bounded(
         &self,
         store: &Store,
         ids: &[i64],
+        breaker: &DbBreaker,
     ) -> Result<Vec<Option<Arc<PlaceGraph>>>, ServiceError> {
-        let unreadable = || ServiceError::Unavailable("the database was unreachable".into());
-        if crate::store::now_ms() < self.unreadable_until.load(Ordering::Relaxed) {
-            // Cached graphs still serve; only a miss needs the database.
-            let all_cached = {
-                let entries = self.lock();
-                ids.iter().all(|id| entries.graphs.contains(id))
-            };
-            if all_cached {
-                return self.get(store, ids).await;
-            }
-            return Err(unreadable());
-        }
-        let result = match tokio::time::timeout(BOUNDED_READ, self.get(store, ids)).await {
-            Ok(result) => result,
-            Err(_) => Err(ServiceError::Unavailable(format!(
-                "no place graphs within {} ms",
-                BOUNDED_READ.as_millis()
-            ))),
+        let all_cached = {
+            let entries = self.lock();
+            ids.iter().all(|id| entries.graphs.contains(id))
         };
-        if let Err(ServiceError::Unavailable(_)) = &result {
-            self.unreadable_until
-                .store(crate::store::now_ms() + UNREADABLE_MS, Ordering::Relaxed);
+        if all_cached {
+            return self.get(store, ids).await;
         }
-        result
+        match breaker.call(self.get_stored(store, ids)).await {
+            Ok(graphs) => graphs,
+            Err(Skipped::Open) => Err(ServiceError::Unavailable(
+                "the database is away: place graphs not read".into(),
+            )),
+            Err(Skipped::Store(e)) => Err(e.into()),
+        }
+    }
+
+    /// [`Self::get`] with the store's error kept apart from the others (for the breaker).
+    async fn get_stored(
+        &self,
+        store: &Store,
+        ids: &[i64],
+    ) -> Result<Result<Vec<Option<Arc<PlaceGraph>>>, ServiceError>, StoreError> {
+        match self.get(store, ids).await {
+            Err(ServiceError::Unavailable(why)) => Err(StoreError::Unavailable(why)),
+            other => Ok(other),
+        }
     }
 
     /// Forgets the graph of place `id`: call after a change of the place is committed.

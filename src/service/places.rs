@@ -153,8 +153,9 @@ impl Service {
     }
 
     /// Adds or replaces the stored place in the in-memory index (call once the place is
-    /// committed: this also drops its cached graph).
-    pub fn index_place(&self, id: i64, prepared: &PreparedPlace) -> Result<(), ServiceError> {
+    /// committed: this also drops its cached graph). Returns the index's share of tombstones
+    /// (for [`Service::compact_soon`]).
+    pub fn index_place(&self, id: i64, prepared: &PreparedPlace) -> Result<f64, ServiceError> {
         self.index_places(&[(id, prepared)], false)
     }
 
@@ -167,7 +168,7 @@ impl Service {
         &self,
         places: &[(i64, &PreparedPlace)],
         refresh: bool,
-    ) -> Result<(), ServiceError> {
+    ) -> Result<f64, ServiceError> {
         let loaded = self.loaded()?;
         let mut built = Vec::with_capacity(places.len());
         for &(id, prepared) in places {
@@ -204,7 +205,7 @@ impl Service {
             timed_refresh(&mut engine);
         }
         loaded.record_len(&engine);
-        Ok(())
+        Ok(engine.tombstone_ratio())
     }
 
     /// `POST /places`: idempotent upsert on (traversal, key).
@@ -212,7 +213,12 @@ impl Service {
         let prepared = self.prepare_place(&input).await?;
         let (stored, outcome) = self.store.upsert_place(&prepared.new).await?;
         if outcome != UpsertOutcome::Unchanged || !self.indexed(stored.id) {
-            self.index_place(stored.id, &prepared)?;
+            let id = stored.id;
+            // Indexing is CPU work under the index's blocking lock: not on an async worker.
+            let tombstones = self
+                .cpu_in(Lane::Interactive, move |s| s.index_place(id, &prepared))
+                .await?;
+            self.compact_soon(tombstones);
         }
         let mut out = place_out(stored)?;
         out.outcome = Some(
@@ -259,22 +265,26 @@ impl Service {
         }
     }
 
-    pub async fn delete_place(&self, id: i64) -> Result<(), ServiceError> {
-        let loaded = self.loaded()?;
+    pub async fn delete_place(self: &Arc<Self>, id: i64) -> Result<(), ServiceError> {
+        self.loaded()?;
         if !self.store.delete_place(id).await? {
             return Err(ServiceError::NotFound(format!("no place with id {id}")));
         }
         self.place_graphs.invalidate(id);
-        let mut engine = loaded
-            .engine
-            .write()
-            .map_err(|_| ServiceError::Internal("index lock poisoned".into()))?;
-        engine.remove(id);
-        // HNSW cannot delete: rebuild once tombstones are a fifth of the index.
-        if engine.tombstone_ratio() > 0.2 {
-            engine.compact();
-        }
-        loaded.record_len(&engine);
+        // The index's lock is a blocking one: taken off the async workers.
+        let tombstones = self
+            .cpu_in(Lane::Interactive, move |s| {
+                let loaded = s.loaded()?;
+                let mut engine = loaded
+                    .engine
+                    .write()
+                    .map_err(|_| ServiceError::Internal("index lock poisoned".into()))?;
+                engine.remove(id);
+                loaded.record_len(&engine);
+                Ok(engine.tombstone_ratio())
+            })
+            .await?;
+        self.compact_soon(tombstones);
         Ok(())
     }
 

@@ -10,10 +10,12 @@ use super::{Backend, IndexRow, PlaceViews, Store, StoreError, dispatch};
 pub const CHANGE_CHANNEL: &str = "t2g_place_changes";
 
 /// One logged change: place `place_id` was written or deleted (re-read it to know which).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct PlaceChange {
     pub seq: i64,
     pub place_id: i64,
+    /// The server that wrote it ([`Store::with_origin`]), when it named itself.
+    pub origin: Option<String>,
 }
 
 /// Wakes a follower when changes commit (PostgreSQL's `LISTEN`).

@@ -32,6 +32,7 @@ mod url;
 pub mod vector;
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::{SystemTime, UNIX_EPOCH};
 
 use serde::{Deserialize, Serialize};
@@ -97,6 +98,8 @@ enum Backend {
 struct Pools<DB: sqlx::Database> {
     writer: sqlx::Pool<DB>,
     reader: sqlx::Pool<DB>,
+    /// Who writes through these pools, recorded with each change (see [`Store::with_origin`]).
+    origin: Arc<str>,
 }
 
 // Not derived: that would ask `DB: Clone`, which the database markers are not.
@@ -105,6 +108,7 @@ impl<DB: sqlx::Database> Clone for Pools<DB> {
         Self {
             writer: self.writer.clone(),
             reader: self.reader.clone(),
+            origin: self.origin.clone(),
         }
     }
 }
@@ -231,11 +235,19 @@ impl Store {
         let backend = match &config.url {
             None => {
                 let (writer, reader) = connect::open_sqlite(data_dir, config).await?;
-                Backend::Sqlite(Pools { writer, reader })
+                Backend::Sqlite(Pools {
+                    writer,
+                    reader,
+                    origin: Arc::from(""),
+                })
             }
             Some(url) => {
                 let (writer, reader) = connect::open_postgres(url, config).await?;
-                Backend::Postgres(Pools { writer, reader })
+                Backend::Postgres(Pools {
+                    writer,
+                    reader,
+                    origin: Arc::from(""),
+                })
             }
         };
         Ok(Store {
@@ -255,6 +267,16 @@ impl Store {
             Backend::Sqlite(_) => "sqlite",
             Backend::Postgres(_) => "postgres",
         }
+    }
+
+    /// This store, naming `origin` as the writer of the changes it logs ([`PlaceChange`]):
+    /// a replica following the log skips its own, already in its index.
+    pub fn with_origin(mut self, origin: &str) -> Store {
+        match &mut self.backend {
+            Backend::Sqlite(p) => p.origin = Arc::from(origin),
+            Backend::Postgres(p) => p.origin = Arc::from(origin),
+        }
+        self
     }
 
     /// Whether several servers may share the database (PostgreSQL), rather than one owning

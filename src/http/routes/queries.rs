@@ -9,18 +9,26 @@ use axum::response::{IntoResponse, Response};
 use crate::http::error::Problem;
 use crate::http::extract::{Json, Path, Query};
 use crate::service::api::MatchExplanation;
-use crate::service::api::{ExplainParams, QueryIn, QueryOut};
+use crate::service::api::{ExplainParams, QueryIn, QueryOut, QueryParams};
 use crate::service::{Service, ServiceError};
+
+/// How long `consistent=true` waits for the index to catch up with the database.
+const CONSISTENT_WAIT: std::time::Duration = std::time::Duration::from_secs(5);
 
 /// Where is this? Frames (fleet) or free text (operator) → ranked places.
 #[utoipa::path(post, path = "/queries", tag = "queries", request_body = QueryIn,
+    params(QueryParams),
     responses((status = 200, body = QueryOut), (status = 400, body = Problem),
         (status = 413, body = Problem), (status = 415, body = Problem),
         (status = 422, body = Problem), (status = 503, body = Problem)))]
 pub async fn query(
     State(service): State<Arc<Service>>,
+    Query(params): Query<QueryParams>,
     Json(input): Json<QueryIn>,
 ) -> Result<axum::Json<QueryOut>, ServiceError> {
+    if params.consistent == Some(true) {
+        service.wait_consistent(CONSISTENT_WAIT).await?;
+    }
     Ok(axum::Json(service.query(input).await?))
 }
 

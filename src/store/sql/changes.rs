@@ -1,13 +1,14 @@
 // The change log of places (included by `store::backends` once per backend).
 
-/// Notes in the caller's write transaction that place `id` changed.
-async fn log_change(conn: &mut Conn, id: i64, now: i64) -> Result<(), StoreError> {
+/// Notes in the caller's write transaction that place `id` changed, written by `origin`.
+async fn log_change(conn: &mut Conn, id: i64, now: i64, origin: &str) -> Result<(), StoreError> {
     if let Some(lock) = DIALECT.change_lock {
         sqlx::query(lock).execute(&mut *conn).await?;
     }
-    sqlx::query("INSERT INTO place_changes (place_id, at) VALUES ($1, $2)")
+    sqlx::query("INSERT INTO place_changes (place_id, at, origin) VALUES ($1, $2, $3)")
         .bind(id)
         .bind(now)
+        .bind((!origin.is_empty()).then_some(origin))
         .execute(&mut *conn)
         .await?;
     Ok(())
@@ -25,8 +26,8 @@ pub(crate) async fn changes_since(
     after: i64,
     limit: u32,
 ) -> Result<Vec<PlaceChange>, StoreError> {
-    let rows: Vec<(i64, i64)> = sqlx::query_as(
-        "SELECT seq, place_id FROM place_changes WHERE seq > $1 ORDER BY seq LIMIT $2",
+    let rows: Vec<(i64, i64, Option<String>)> = sqlx::query_as(
+        "SELECT seq, place_id, origin FROM place_changes WHERE seq > $1 ORDER BY seq LIMIT $2",
     )
     .bind(after)
     .bind(i64::from(limit))
@@ -34,7 +35,11 @@ pub(crate) async fn changes_since(
     .await?;
     Ok(rows
         .into_iter()
-        .map(|(seq, place_id)| PlaceChange { seq, place_id })
+        .map(|(seq, place_id, origin)| PlaceChange {
+            seq,
+            place_id,
+            origin,
+        })
         .collect())
 }
 

@@ -42,7 +42,7 @@ pub(crate) async fn upsert_places_for_job(
     let mut newly_done: i64 = 0;
     for (line, place) in places {
         let line = to_i64(*line, "line")?;
-        let result = upsert_in(&mut tx, place, now).await.map_err(|e| match e {
+        let result = upsert_in(&mut tx, place, now, &p.origin).await.map_err(|e| match e {
             StoreError::Invalid(msg) => StoreError::Invalid(format!("line {line}: {msg}")),
             other => other,
         })?;

@@ -5,7 +5,7 @@ pub(crate) async fn upsert_place(
     place: &NewPlace,
 ) -> Result<(StoredPlace, UpsertOutcome), StoreError> {
     let mut tx = p.writer.begin_with(DIALECT.begin_write).await?;
-    let (id, outcome) = upsert_in(&mut tx, place, now_ms()).await?;
+    let (id, outcome) = upsert_in(&mut tx, place, now_ms(), &p.origin).await?;
     let stored = fetch_place(&mut tx, id)
         .await?
         .ok_or_else(|| StoreError::not_found(format!("place {id}")))?;
@@ -99,7 +99,7 @@ pub(crate) async fn delete_place(p: &P, id: i64) -> Result<bool, StoreError> {
         .await?;
     let deleted = result.rows_affected() > 0;
     if deleted {
-        log_change(&mut tx, id, now_ms()).await?;
+        log_change(&mut tx, id, now_ms(), &p.origin).await?;
     }
     tx.commit().await?;
     Ok(deleted)
@@ -117,6 +117,7 @@ async fn upsert_in(
     conn: &mut Conn,
     place: &NewPlace,
     now: i64,
+    origin: &str,
 ) -> Result<(i64, UpsertOutcome), StoreError> {
     validate(place)?;
     let hash = content_hash(&hashed_content(place));
@@ -193,7 +194,7 @@ async fn upsert_in(
     // A follower re-reads the place as it is then: whatever changed, including an
     // embedding stored for an unchanged place.
     if outcome != UpsertOutcome::Unchanged || place.embedding.is_some() {
-        log_change(conn, id, now).await?;
+        log_change(conn, id, now, origin).await?;
     }
     if let Some((model_id, vec)) = &place.embedding {
         sqlx::query(
