@@ -98,15 +98,7 @@ async fn the_service_keeps_its_places_and_matches_in_postgres() {
     assert_eq!(status, 200, "{e}");
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
     loop {
-        let metrics = app
-            .client
-            .get(app.url("/metrics"))
-            .send()
-            .await
-            .expect("metrics")
-            .text()
-            .await
-            .expect("text");
+        let metrics = app.metrics().await;
         if metrics
             .lines()
             .any(|l| l.starts_with("t2g_match_writes_total{outcome=\"dropped\"}"))

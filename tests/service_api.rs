@@ -5,7 +5,7 @@
 mod support;
 
 use serde_json::{Value, json};
-use support::app::{TestApp, fixture};
+use support::app::{TestApp, fixture, place_ids};
 
 fn small_places() -> Vec<Value> {
     fixture("traversal-small.jsonl")
@@ -329,14 +329,7 @@ async fn a_request_chooses_its_ranking() {
     assert_eq!(status, 200, "{learned}");
     assert_eq!(learned["ranking"], "learned");
     let (_, named) = app.post_json("/queries", &ask(Some("learned"))).await;
-    let ids = |out: &Value| -> Vec<i64> {
-        out["candidates"]
-            .as_array()
-            .expect("candidates")
-            .iter()
-            .map(|c| c["place_id"].as_i64().expect("id"))
-            .collect()
-    };
+    let ids = place_ids;
     assert_eq!(ids(&named), ids(&learned));
 
     let (status, paper) = app.post_json("/queries", &ask(Some("paper"))).await;
@@ -1450,14 +1443,7 @@ async fn deletes_are_compacted_in_the_background() {
     let job = app.import(&fixture("traversal-small.jsonl"), None).await;
     assert_eq!(job["done"], 10, "{job}");
     let query = json!({"text": "a red brick church with a white steeple", "k": 10});
-    let ids = |out: &Value| -> Vec<i64> {
-        out["candidates"]
-            .as_array()
-            .expect("candidates")
-            .iter()
-            .map(|c| c["place_id"].as_i64().expect("id"))
-            .collect()
-    };
+    let ids = place_ids;
     let (_, before) = app.post_json("/queries", &query).await;
     let deleted: Vec<i64> = ids(&before).into_iter().skip(1).step_by(3).collect();
     assert_eq!(deleted.len(), 3);
@@ -1481,15 +1467,7 @@ async fn deletes_are_compacted_in_the_background() {
     };
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
     loop {
-        let text = app
-            .client
-            .get(app.url("/metrics"))
-            .send()
-            .await
-            .expect("metrics")
-            .text()
-            .await
-            .expect("text");
+        let text = app.metrics().await;
         if metric(&text, "t2g_index_tombstones") == Some(0.0)
             && metric(&text, "t2g_index_compactions_total{outcome=\"swapped\"}").is_some()
         {

@@ -148,6 +148,18 @@ impl TestApp {
         }
     }
 
+    /// The `/metrics` text.
+    pub async fn metrics(&self) -> String {
+        self.client
+            .get(self.url("/metrics"))
+            .send()
+            .await
+            .expect("metrics")
+            .text()
+            .await
+            .expect("text")
+    }
+
     /// Stops the server gracefully (as on SIGTERM).
     pub async fn stop(mut self) {
         if let Some(tx) = self.shutdown.take() {
@@ -157,6 +169,16 @@ impl TestApp {
             let _ = h.await;
         }
     }
+}
+
+/// The place ids of a `POST /queries` answer, in rank order.
+pub fn place_ids(out: &Value) -> Vec<i64> {
+    out["candidates"]
+        .as_array()
+        .expect("candidates")
+        .iter()
+        .map(|c| c["place_id"].as_i64().expect("place id"))
+        .collect()
 }
 
 pub fn fixture(name: &str) -> String {
