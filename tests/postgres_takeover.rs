@@ -68,6 +68,10 @@ fn replica(pg: &Postgres, dir: &std::path::Path) -> ServeProcess {
         &[
             ("T2G_STORE__URL", pg.url.as_str()),
             ("T2G_STORE__JOB_LEASE_MS", lease.as_str()),
+            // Two servers, PostgreSQL and the test share the cores: a query may wait long
+            // for a CPU worker, and must not be shed for it here (what is checked is that no
+            // query fails for the database being away, on any machine's speed).
+            ("T2G_SERVER__MAX_QUEUE_WAIT_MS", "0"),
         ],
     )
 }
