@@ -644,6 +644,7 @@ fn test_ranker() -> t2g::search::rerank::RankerModel {
         candidates: 40,
         neighbour_radius_m: 25.0,
         training: serde_json::Value::Null,
+        refine: None,
     }
 }
 

@@ -245,6 +245,17 @@ async fn import_query_explain_and_reimport() {
         );
         assert_eq!(r["final"], c["score"]);
         assert_eq!(r["shape"], "single", "an operator's text is one frame");
+        // The shipped model's second stage re-scored it with its node correspondences.
+        let names: Vec<&str> = r["parts"]
+            .as_array()
+            .expect("learned parts")
+            .iter()
+            .filter_map(|p| p["name"].as_str())
+            .collect();
+        assert!(
+            names.contains(&"correspondences") && names.contains(&"correspondence_similarity"),
+            "{names:?}"
+        );
     }
     assert_eq!(out["ranking"], "learned");
     for pair in candidates.windows(2) {

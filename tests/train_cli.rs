@@ -86,3 +86,55 @@ fn refuses_a_missing_training_file() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("/nonexistent/train.jsonl"), "{stderr}");
 }
+
+/// `t2g train-ranker` on the fixture (database and queries alike): a model that loads
+/// back, with its second stage over node correspondences, and the selection it was chosen by.
+#[test]
+fn trains_a_ranker_with_its_second_stage() {
+    use t2g::search::rerank::{N_REFINED, RankerModel};
+    let out = tempfile::tempdir().expect("temp dir");
+    let output = Command::new(env!("CARGO_BIN_EXE_t2g"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["train-ranker", "--database", FIXTURE, "--queries", FIXTURE])
+        .args(["--select-database", FIXTURE, "--select-queries", FIXTURE])
+        .args([
+            "--candidates",
+            "8",
+            "--refine-depth",
+            "4",
+            "--l2",
+            "0.001,0.01",
+        ])
+        .arg("--out")
+        .arg(out.path())
+        .output()
+        .expect("t2g runs");
+    assert!(
+        output.status.success(),
+        "t2g train-ranker failed: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let model = RankerModel::load(&out.path().join("ranker.json")).expect("the model loads");
+    assert_eq!(model.candidates, 8);
+    let refine = model.refine.as_ref().expect("a second stage");
+    assert_eq!(refine.depth, 4);
+    for w in [&refine.views, &refine.single] {
+        assert_eq!(w.weights.len(), N_REFINED);
+        assert!(w.scale > 0.0 && w.weights.iter().all(|x| x.is_finite()));
+    }
+    let selection = &model.training["refine"]["selection"];
+    for key in [
+        "views l2=0.001",
+        "single l2=0.01",
+        "views without the second stage",
+    ] {
+        assert!(
+            selection[key]["r1"]
+                .as_f64()
+                .is_some_and(|r| (0.0..=100.0).contains(&r)),
+            "{key}: {selection}"
+        );
+    }
+    assert!(model.training["refine"]["kept"]["views"].is_boolean());
+    assert!(out.path().join("selection.json").exists());
+}

@@ -25,7 +25,7 @@ use crate::eval::output::{
 };
 use crate::eval::recall::{GroundTruth, recall_at_k, top_k};
 use crate::eval::report::{prepare_dir, write_report};
-use crate::eval::served::{EngineRun, Serving, agreement, build_engine, run_queries};
+use crate::eval::served::{EngineRun, NodeVectors, Serving, agreement, build_engine, run_queries};
 use crate::eval::timing::{
     LEXICAL_SEMANTIC_VS_KERNEL, LEXICAL_WEIGHT, TimingContext, Timings, time_queries,
 };
@@ -284,11 +284,13 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
         config.search.rerank.neighbour_radius_m
     );
     let engine = build_engine(config, &database, &gat_db)?;
+    let nodes = NodeVectors::new(&features, &database.graphs)?;
     let serving = Serving {
         engine: &engine,
         config,
         ranking: config.search.rerank.ranking,
         ranker: Some(&ranker),
+        nodes: Some(&nodes),
     };
     let mode = if args.exhaustive {
         SearchMode::Exact
@@ -535,6 +537,7 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
         fast_exact_top10_identical_percent: agreement(&served.rankings, &exact.rankings, 10),
         search_ms_median: median(&served.search_ms),
         rerank_ms_median: median(&served.rerank_ms),
+        refine_ms_median: median(&served.refine_ms),
         scored_median: median(&served.scored.iter().map(|&s| s as f64).collect::<Vec<_>>()),
     };
     rows.append(&mut baseline_rows);
@@ -662,6 +665,10 @@ pub fn run_eval(args: EvalArgs, config: &Config) -> anyhow::Result<()> {
         println!(
             "  {:32} {:9.3} ms   (median per query, {} ranking, {} mode; whole search {:.3} ms)",
             "served rerank stage", s.rerank_ms_median, s.ranking, s.mode, s.search_ms_median
+        );
+        println!(
+            "  {:32} {:9.3} ms   (median per query: the node correspondences of the first candidates, which the service computes for their matched objects anyway)",
+            "served second stage", s.refine_ms_median
         );
     }
     if let Some(path) = &args.json {

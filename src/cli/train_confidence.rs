@@ -17,7 +17,7 @@ use crate::eval::confidence::{
 };
 use crate::eval::dataset::Side;
 use crate::eval::recall::GroundTruth;
-use crate::eval::served::{Serving, build_engine};
+use crate::eval::served::{NodeVectors, Serving, build_engine};
 use crate::place::PlaceBuilder;
 use crate::search::alpha::AlphaStrategy;
 use crate::search::confidence::{CANDIDATE_FEATURES, ConfidenceModel, FEATURES, FORMAT};
@@ -74,11 +74,13 @@ pub fn run_train_confidence(args: TrainConfidenceArgs, config: &Config) -> anyho
     let db = Side::load(&args.database, &builder)
         .with_context(|| format!("database {}", args.database.display()))?;
     let engine = build_engine(config, &db, &embed_all(&gat, &db.graphs, &features)?)?;
+    let nodes = NodeVectors::new(&features, &db.graphs)?;
     let serving = Serving {
         engine: &engine,
         config,
         ranking: config.search.rerank.ranking,
         ranker: Some(&ranker),
+        nodes: Some(&nodes),
     };
     let strategy = AlphaStrategy::from_config(&config.search.alpha.strategy, &config.search.alpha)?;
     let mut samples: Vec<Sample> = Vec::new();

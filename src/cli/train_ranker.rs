@@ -13,9 +13,12 @@ use crate::encode::gat::{EncoderFeatures, GatEncoder};
 use crate::encode::{CachedEncoder, OnnxPhraseEncoder};
 use crate::eval::dataset::Side;
 use crate::eval::recall::GroundTruth;
-use crate::eval::served::build_engine;
+use crate::eval::served::{NodeVectors, build_engine};
 use crate::place::PlaceBuilder;
-use crate::search::rerank::{FEATURES, FORMAT, RankerModel, Shape};
+use crate::search::rerank::{
+    FEATURES, FORMAT, N_FEATURES, N_REFINED, NODE_FEATURES, RankerModel, Refine, Shape,
+    ShapeWeights,
+};
 use crate::train::embed_all;
 use crate::train::ranker::{
     Candidates, FitOptions, SelectionRow, collect, fit, normalised, rerank_recall,
@@ -61,12 +64,23 @@ pub struct TrainRankerArgs {
     /// split's recall: which evidence earns its place.
     #[arg(long)]
     ablate: bool,
+    /// Candidates the second stage re-scores with their node correspondences (0: none).
+    #[arg(long, default_value_t = 10)]
+    refine_depth: usize,
+    /// Also write every query's candidates (features in `FEATURES` order, positives) of both
+    /// splits to this JSONL file, one query per line: for analysing the evidence offline.
+    #[arg(long)]
+    dump_features: Option<PathBuf>,
 }
 
 /// A split's query sets, each in every shape.
-struct Split {
+struct Split<'a> {
     /// (name, shape set) → candidates.
     sets: Vec<(String, Vec<Candidates>)>,
+    /// Per set, each query's node vectors (the second stage's evidence).
+    query_nodes: Vec<Vec<Vec<Vec<f32>>>>,
+    /// The database's node vectors.
+    nodes: NodeVectors<'a>,
     evaluated: BTreeMap<String, usize>,
 }
 
@@ -89,20 +103,22 @@ fn shapes(queries: &Side, builder: &PlaceBuilder) -> anyhow::Result<Vec<(String,
 }
 
 #[allow(clippy::too_many_arguments)]
-fn split(
+fn split<'a>(
     config: &Config,
     builder: &PlaceBuilder,
     model: &GatEncoder,
-    features: &EncoderFeatures<CachedEncoder<OnnxPhraseEncoder>>,
+    features: &'a EncoderFeatures<CachedEncoder<OnnxPhraseEncoder>>,
     database: &Path,
     queries: &[PathBuf],
     radius_m: f64,
     candidates: usize,
-) -> anyhow::Result<Split> {
+) -> anyhow::Result<Split<'a>> {
     let db = Side::load(database, builder)
         .with_context(|| format!("database {}", database.display()))?;
     let engine = build_engine(config, &db, &embed_all(model, &db.graphs, features)?)?;
     let mut sets = Vec::new();
+    let mut query_nodes = Vec::new();
+    let nodes = NodeVectors::new(features, &db.graphs)?;
     let mut evaluated = BTreeMap::new();
     for path in queries {
         let q = Side::load(path, builder).with_context(|| format!("queries {}", path.display()))?;
@@ -119,6 +135,12 @@ fn split(
             );
             let embeddings = embed_all(model, &side.graphs, features)?;
             let c = collect(&engine, config, &side, &embeddings, &truth, candidates)?;
+            query_nodes.push(
+                side.graphs
+                    .iter()
+                    .map(|g| nodes.query(g))
+                    .collect::<anyhow::Result<Vec<_>>>()?,
+            );
             let reached = c.iter().filter(|c| c.has_positive()).count();
             eprintln!(
                 "{name}: {} queries, a positive among the candidates for {:.1}% of those with one",
@@ -128,10 +150,15 @@ fn split(
             sets.push((name, c));
         }
     }
-    Ok(Split { sets, evaluated })
+    Ok(Split {
+        sets,
+        query_nodes,
+        nodes,
+        evaluated,
+    })
 }
 
-fn of_shape(split: &Split, shape: Shape) -> Vec<&Candidates> {
+fn of_shape<'s>(split: &'s Split<'_>, shape: Shape) -> Vec<&'s Candidates> {
     split
         .sets
         .iter()
@@ -154,6 +181,95 @@ fn mean_selection_recall(select: &Split, shape: Shape, w: &[f64]) -> (f64, f64) 
         n += 1.0;
     }
     (r1 / n.max(1.0), r5 / n.max(1.0))
+}
+
+/// One JSON line per query: its split, set, shape, candidates' features and positives.
+fn dump(path: &Path, splits: &[(&str, &Split)]) -> anyhow::Result<()> {
+    use std::io::Write;
+    let file =
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let mut out = std::io::BufWriter::new(file);
+    for (split, s) in splits {
+        for (set, candidates) in &s.sets {
+            for c in candidates {
+                let line = json!({
+                    "split": split,
+                    "set": set,
+                    "shape": c.shape.as_str(),
+                    "features": c.features,
+                    "positive": c.positive,
+                });
+                writeln!(out, "{line}")?;
+            }
+        }
+    }
+    out.flush()
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+/// Per query set of `split`, each query of `shape` with its best `depth` candidates by the
+/// re-ranker weights `w` (ties in the first stage's order), their node correspondences after
+/// their features: the second stage's data, as served.
+fn refined(
+    split: &Split,
+    shape: Shape,
+    w: &[f64],
+    depth: usize,
+) -> Vec<(String, Vec<Candidates<N_REFINED>>)> {
+    let mut sets = Vec::new();
+    for ((name, candidates), query_nodes) in split.sets.iter().zip(&split.query_nodes) {
+        let mut out = Vec::new();
+        for (c, q) in candidates.iter().zip(query_nodes) {
+            if c.shape != shape {
+                continue;
+            }
+            let mut order: Vec<(usize, f64)> = c
+                .features
+                .iter()
+                .map(|x| x.iter().zip(w).map(|(a, b)| a * b).sum())
+                .enumerate()
+                .collect();
+            order.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+            let mut r = Candidates::<N_REFINED> {
+                shape,
+                features: Vec::with_capacity(depth),
+                positive: Vec::with_capacity(depth),
+                ids: Vec::with_capacity(depth),
+            };
+            for (i, _) in order.into_iter().take(depth) {
+                let e = split.nodes.evidence(q, c.ids[i]).unwrap_or_default();
+                let mut x = [0.0; N_REFINED];
+                x[..N_FEATURES].copy_from_slice(&c.features[i]);
+                x[N_FEATURES..].copy_from_slice(&e.values());
+                r.features.push(x);
+                r.positive.push(c.positive[i]);
+                r.ids.push(c.ids[i]);
+            }
+            out.push(r);
+        }
+        if !out.is_empty() {
+            sets.push((name.clone(), out));
+        }
+    }
+    sets
+}
+
+/// Mean over the query sets of Recall@1 and @5 with `w`.
+fn mean_recall<const N: usize>(
+    sets: &[(String, Vec<Candidates<N>>)],
+    evaluated: &BTreeMap<String, usize>,
+    w: &[f64],
+) -> (f64, f64) {
+    let (mut r1, mut r5) = (0.0, 0.0);
+    for (name, c) in sets {
+        let refs: Vec<&Candidates<N>> = c.iter().collect();
+        let r = rerank_recall(&refs, w, &[1, 5], evaluated[name]);
+        r1 += r[&1];
+        r5 += r[&5];
+    }
+    let n = sets.len().max(1) as f64;
+    (r1 / n, r5 / n)
 }
 
 fn file_entry(path: &Path) -> anyhow::Result<serde_json::Value> {
@@ -198,6 +314,9 @@ pub fn run_train_ranker(args: TrainRankerArgs, config: &Config) -> anyhow::Resul
         args.candidates,
     )?;
 
+    if let Some(path) = &args.dump_features {
+        dump(path, &[("train", &train), ("select", &select)])?;
+    }
     let mut chosen = BTreeMap::new();
     let mut table: BTreeMap<&str, Vec<SelectionRow>> = BTreeMap::new();
     for shape in [Shape::Views, Shape::Single] {
@@ -247,7 +366,7 @@ pub fn run_train_ranker(args: TrainRankerArgs, config: &Config) -> anyhow::Resul
             let data = of_shape(&train, shape);
             let l2 = chosen[&shape].1;
             for (j, feature) in FEATURES.iter().enumerate() {
-                let mut without = [false; FEATURES.len()];
+                let mut without = vec![false; FEATURES.len()];
                 without[j] = true;
                 let (w, _) = fit(
                     &data,
@@ -271,6 +390,70 @@ pub fn run_train_ranker(args: TrainRankerArgs, config: &Config) -> anyhow::Resul
             }
         }
     }
+    // The second stage: each query's best `refine_depth` by the re-ranker just chosen, with
+    // their node correspondences; its L2 strength chosen on the selection split as well, and
+    // kept for a shape only when it beats the re-ranker alone there.
+    let mut refine_weights = BTreeMap::new();
+    let mut refine_table = BTreeMap::new();
+    if args.refine_depth > 0 {
+        for shape in [Shape::Views, Shape::Single] {
+            let base = &chosen[&shape].0.weights;
+            let train_sets = refined(&train, shape, base, args.refine_depth);
+            let select_sets = refined(&select, shape, base, args.refine_depth);
+            let data: Vec<&Candidates<N_REFINED>> =
+                train_sets.iter().flat_map(|(_, c)| c.iter()).collect();
+            let mut base_weights = base.clone();
+            base_weights.extend([0.0; NODE_FEATURES.len()]);
+            let (b1, b5) = mean_recall(&select_sets, &select.evaluated, &base_weights);
+            eprintln!(
+                "{} second stage: the re-ranker alone, selection mean R@1 {b1:.2} R@5 {b5:.2}",
+                shape.as_str()
+            );
+            let mut best: Option<(f64, f64, f64, [f64; N_REFINED])> = None;
+            for &l2 in &args.l2 {
+                let (w, loss) = fit(
+                    &data,
+                    FitOptions {
+                        l2,
+                        ..FitOptions::default()
+                    },
+                );
+                let (r1, r5) = mean_recall(&select_sets, &select.evaluated, &w);
+                eprintln!(
+                    "{} second stage l2={l2}: train loss {loss:.4}, selection mean R@1 {r1:.2} R@5 {r5:.2}",
+                    shape.as_str()
+                );
+                refine_table.insert(
+                    format!("{} l2={l2}", shape.as_str()),
+                    json!({"train_loss": loss, "r1": r1, "r5": r5}),
+                );
+                if best.is_none_or(|(a1, a5, _, _)| (r1, r5) > (a1, a5)) {
+                    best = Some((r1, r5, l2, w));
+                }
+            }
+            let (r1, r5, l2, w) = best.context("no L2 strength was tried")?;
+            refine_table.insert(
+                format!("{} without the second stage", shape.as_str()),
+                json!({"r1": b1, "r5": b5}),
+            );
+            let kept = (r1, r5) > (b1, b5);
+            let weights = if kept {
+                normalised(&w)
+            } else {
+                // Not better on the selection split: the re-ranker's own weights.
+                ShapeWeights {
+                    weights: base_weights,
+                    scale: chosen[&shape].0.scale,
+                }
+            };
+            refine_weights.insert(shape, (weights, l2, r1, r5, kept));
+        }
+    }
+    let refine = (args.refine_depth > 0).then(|| Refine {
+        depth: args.refine_depth,
+        views: refine_weights[&Shape::Views].0.clone(),
+        single: refine_weights[&Shape::Single].0.clone(),
+    });
     let (views, views_l2, ..) = chosen[&Shape::Views].clone();
     let (single, single_l2, ..) = chosen[&Shape::Single].clone();
     let training = json!({
@@ -289,6 +472,12 @@ pub fn run_train_ranker(args: TrainRankerArgs, config: &Config) -> anyhow::Resul
             "single": {"r1": chosen[&Shape::Single].2, "r5": chosen[&Shape::Single].3},
         },
         "ablations": ablations,
+        "refine": {
+            "depth": args.refine_depth,
+            "selection": refine_table,
+            "kept": refine_weights.iter().map(|(s, r)| (s.as_str(), r.4)).collect::<BTreeMap<_, _>>(),
+            "l2": refine_weights.iter().map(|(s, r)| (s.as_str(), r.1)).collect::<BTreeMap<_, _>>(),
+        },
         "training_queries": {
             "views": of_shape(&train, Shape::Views).len(),
             "single": of_shape(&train, Shape::Single).len(),
@@ -302,6 +491,7 @@ pub fn run_train_ranker(args: TrainRankerArgs, config: &Config) -> anyhow::Resul
         candidates: args.candidates,
         neighbour_radius_m: radius,
         training,
+        refine,
     };
     ranker.validate().map_err(anyhow::Error::msg)?;
     std::fs::create_dir_all(&args.out)

@@ -91,17 +91,15 @@ pub fn collect_samples(
         let alpha = strategy.choose(&stats(g)).alpha;
         let query =
             EngineQuery::new(g, e.clone(), alpha, config.kernel.labelled).with_views(frames);
-        let ranked = serving.engine.rank(
+        let ranked = serving.rank(
             &query,
+            g,
             k,
             mode,
             &SearchFilter {
                 exclude,
                 ..SearchFilter::default()
             },
-            serving.ranking,
-            serving.ranker,
-            config.search.rerank.candidates,
         )?;
         let correct = !hidden
             && ranked

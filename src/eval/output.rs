@@ -246,6 +246,10 @@ pub struct ServedSummary {
     /// Median per-query time of the re-ranking stage alone.
     #[serde(default)]
     pub rerank_ms_median: f64,
+    /// Median per-query time of the learned ranking's second stage (node correspondences of
+    /// the first candidates; the service computes them anyway for the matched objects).
+    #[serde(default)]
+    pub refine_ms_median: f64,
     /// Median number of places scored exactly per query.
     pub scored_median: f64,
 }

@@ -442,6 +442,46 @@ pub fn explain(
     explanation
 }
 
+/// The correspondences `(query node, place node, similarity)` of the optimal one-to-one
+/// assignment, exactly as [`explain`] finds them
+/// (the same integer weights, orientation and threshold), strongest first (ties in query
+/// order). An empty vector scores 0 with everything.
+pub fn correspondences(
+    query: &[&[f32]],
+    place: &[&[f32]],
+    threshold: f64,
+) -> Vec<(usize, usize, f64)> {
+    let (rows, cols) = (query.len(), place.len());
+    if rows == 0 || cols == 0 {
+        return Vec::new();
+    }
+    // A query node's similarities to every place node at once (`dot_each`: the bits of
+    // `dot`, three at a time); an empty vector is similar to nothing.
+    let mut row = Vec::with_capacity(cols);
+    let mut sim: Vec<f64> = Vec::with_capacity(rows * cols);
+    for q in query {
+        row.clear();
+        super::dense::dot_each(q, place, &mut row);
+        sim.extend(row.iter().zip(place).map(|(&s, p)| {
+            if q.is_empty() || p.is_empty() {
+                0.0
+            } else {
+                f64::from(s)
+            }
+        }));
+    }
+    let at = |i: usize, j: usize| sim[i * cols + j];
+    let pairs = assign_by(rows, cols, at);
+    let mut found: Vec<(usize, usize, f64)> = pairs
+        .into_iter()
+        .map(|(i, j)| (i, j, at(i, j)))
+        .filter(|&(_, _, s)| s.is_finite() && s >= threshold)
+        .collect();
+    // Stable: equal similarities stay in query order, as the response always listed them.
+    found.sort_by(|a, b| b.2.total_cmp(&a.2));
+    found
+}
+
 mod dot;
 mod drawing;
 mod summary;

@@ -113,6 +113,63 @@ pub struct RankerModel {
     /// How it was trained: data, seeds, selection (the model card's figures).
     #[serde(default)]
     pub training: serde_json::Value,
+    /// The second stage: the best candidates re-scored with their node correspondences.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refine: Option<Refine>,
+}
+
+/// The second stage's own evidence, after [`FEATURES`] in its weight vectors: what the
+/// explanation's matched objects show, from the phrase vectors of the query's and the place's
+/// nodes (one-to-one assignment, similarity ≥ the explanation's threshold).
+pub const NODE_FEATURES: [&str; 2] = ["correspondences", "correspondence_similarity"];
+
+/// Weights of the second stage: [`FEATURES`] then [`NODE_FEATURES`].
+pub const N_REFINED: usize = N_FEATURES + NODE_FEATURES.len();
+
+/// The second stage of the learned ranking: the first `depth` re-ranked candidates (at least
+/// as many as a query asks for) are re-scored by a linear model over their features and
+/// their node correspondences, which need the places' graphs and phrase vectors, so they are
+/// computed for these few candidates only.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Refine {
+    pub depth: usize,
+    pub views: ShapeWeights,
+    pub single: ShapeWeights,
+}
+
+impl Refine {
+    pub fn weights(&self, shape: Shape) -> &ShapeWeights {
+        match shape {
+            Shape::Views => &self.views,
+            Shape::Single => &self.single,
+        }
+    }
+}
+
+/// A candidate's node correspondences with the query, as [`NODE_FEATURES`].
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct NodeEvidence {
+    /// Query nodes with a corresponding place node, per query node.
+    pub matched: f64,
+    /// The corresponding pairs' summed similarity, per query node.
+    pub similarity: f64,
+}
+
+impl NodeEvidence {
+    /// From the correspondences `(query node, place node, similarity)` of a query of
+    /// `query_nodes` nodes.
+    pub fn of(found: &[(usize, usize, f64)], query_nodes: usize) -> Self {
+        let n = query_nodes.max(1) as f64;
+        Self {
+            matched: found.len() as f64 / n,
+            similarity: found.iter().map(|f| f.2).sum::<f64>() / n,
+        }
+    }
+
+    pub fn values(&self) -> [f64; 2] {
+        [self.matched, self.similarity]
+    }
 }
 
 /// The file format written by this version.
@@ -146,6 +203,19 @@ impl RankerModel {
         }
         if self.candidates == 0 {
             return Err("candidates must be positive".into());
+        }
+        if let Some(r) = &self.refine {
+            for (name, w) in [("refine.views", &r.views), ("refine.single", &r.single)] {
+                if w.weights.len() != N_REFINED || w.weights.iter().any(|x| !x.is_finite()) {
+                    return Err(format!("{name}: needs {N_REFINED} finite weights"));
+                }
+                if !(w.scale.is_finite() && w.scale > 0.0) {
+                    return Err(format!("{name}: scale must be positive"));
+                }
+            }
+            if r.depth == 0 || r.depth > self.candidates {
+                return Err("refine.depth must be within 1..=candidates".into());
+            }
         }
         if !(self.neighbour_radius_m.is_finite() && self.neighbour_radius_m >= 0.0) {
             return Err("neighbour_radius_m must be a distance".into());
@@ -185,6 +255,72 @@ impl RankerModel {
             parts,
             final_score,
         }
+    }
+
+    /// How many of the best candidates the second stage re-scores (0: no second stage).
+    pub fn refine_depth(&self) -> usize {
+        self.refine.as_ref().map_or(0, |r| r.depth)
+    }
+
+    /// The second stage over re-ranked hits (each with its payload), best first: the first
+    /// `refine.depth` hits' scores become the sum of their features' and their node
+    /// correspondences' parts (plus their geographic part), and they are sorted by it (ties
+    /// in the given order); the hits after them follow in the given order with their scores,
+    /// so the ranking does not depend on how many hits a query asks for. Hits stay as they
+    /// are when the model has no second stage, or when any of the first hits'
+    /// correspondences are unknown (its graph could not be read): a partial re-scoring would
+    /// favour the hits whose graphs were read.
+    pub fn refine<T>(
+        &self,
+        mut hits: Vec<(Hit, T)>,
+        evidence: impl Fn(&T) -> Option<NodeEvidence>,
+    ) -> Vec<(Hit, T)> {
+        let Some(refine) = &self.refine else {
+            return hits;
+        };
+        let rest = hits.split_off(refine.depth.min(hits.len()));
+        let found: Option<Vec<NodeEvidence>> = hits.iter().map(|(_, t)| evidence(t)).collect();
+        let Some(found) = found else {
+            hits.extend(rest);
+            return hits;
+        };
+        if hits.iter().any(|(h, _)| h.rank.is_none()) {
+            hits.extend(rest);
+            return hits;
+        }
+        let mut scored: Vec<(usize, (Hit, T))> = hits
+            .into_iter()
+            .zip(found)
+            .enumerate()
+            .map(|(order, ((mut hit, payload), e))| {
+                if let Some(base) = &hit.rank {
+                    let w = refine.weights(base.shape);
+                    let values = base.parts.iter().map(|p| p.value).chain(e.values());
+                    let parts: Vec<RankPart> = FEATURES
+                        .iter()
+                        .chain(&NODE_FEATURES)
+                        .zip(values)
+                        .zip(&w.weights)
+                        .map(|((name, value), &weight)| RankPart {
+                            name: (*name).to_owned(),
+                            value,
+                            weight,
+                            part: weight * value,
+                        })
+                        .collect();
+                    let final_score = parts.iter().map(|p| p.part).sum();
+                    hit.score = final_score + hit.geo.as_ref().map_or(0.0, |g| g.part);
+                    hit.rank = Some(RankBreakdown {
+                        shape: base.shape,
+                        parts,
+                        final_score,
+                    });
+                }
+                (order, (hit, payload))
+            })
+            .collect();
+        scored.sort_by(|(oa, a), (ob, b)| b.0.score.total_cmp(&a.0.score).then(oa.cmp(ob)));
+        scored.into_iter().map(|(_, h)| h).chain(rest).collect()
     }
 }
 
@@ -520,6 +656,8 @@ pub struct Ranked {
     pub first_stage_ms: f64,
     /// The re-ranker's features and scores (0 for the fusions), milliseconds.
     pub rerank_ms: f64,
+    /// The second stage, when the caller ran it (see [`RankerModel::refine`]), milliseconds.
+    pub refine_ms: f64,
 }
 
 impl Engine {
@@ -556,6 +694,7 @@ impl Engine {
                     stats,
                     first_stage_ms,
                     rerank_ms: elapsed(started),
+                    refine_ms: 0.0,
                 })
             }
             Ranking::Fusion | Ranking::Paper => {
@@ -572,6 +711,7 @@ impl Engine {
                     stats,
                     first_stage_ms: elapsed(started),
                     rerank_ms: 0.0,
+                    refine_ms: 0.0,
                 })
             }
         }
@@ -581,6 +721,7 @@ impl Engine {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::search::{PlaceMeta, ScoreBreakdown};
 
     fn model() -> RankerModel {
         RankerModel {
@@ -597,6 +738,7 @@ mod tests {
             candidates: 100,
             neighbour_radius_m: 25.0,
             training: serde_json::Value::Null,
+            refine: None,
         }
     }
 
@@ -640,5 +782,107 @@ mod tests {
             RankerModel::load(&dir.path().join("none.json")),
             Err(RankerError::Read { .. })
         ));
+    }
+
+    fn hit(id: i64, m: &RankerModel, shape: Shape, features: &FeatureVector) -> Hit {
+        let rank = m.score(shape, features);
+        Hit {
+            meta: PlaceMeta {
+                id,
+                key: format!("p{id}"),
+                traversal: "t".into(),
+                location: crate::geo::Location { lat: 0.0, lon: 0.0 },
+            },
+            score: rank.final_score,
+            breakdown: ScoreBreakdown::new(0.5, 0.5, 1.0).unwrap(),
+            geo: None,
+            rank: Some(rank),
+        }
+    }
+
+    /// The second stage re-scores every hit from its features and node correspondences,
+    /// as an exact sum of named parts, and re-orders them; without a second stage, or with
+    /// any hit's correspondences unknown, the hits stay as they were.
+    #[test]
+    fn the_second_stage_reorders_by_node_correspondences() {
+        let mut m = model();
+        let first = model();
+        let f = [0.5; N_FEATURES];
+        let hits = || {
+            vec![
+                (
+                    hit(1, &first, Shape::Views, &f),
+                    NodeEvidence {
+                        matched: 0.1,
+                        similarity: 0.05,
+                    },
+                ),
+                (
+                    hit(2, &first, Shape::Views, &f),
+                    NodeEvidence {
+                        matched: 0.9,
+                        similarity: 0.8,
+                    },
+                ),
+                (
+                    hit(3, &first, Shape::Views, &f),
+                    NodeEvidence {
+                        matched: 0.5,
+                        similarity: 0.4,
+                    },
+                ),
+            ]
+        };
+        let ids = |h: &[(Hit, NodeEvidence)]| h.iter().map(|(h, _)| h.meta.id).collect::<Vec<_>>();
+        assert_eq!(ids(&m.refine(hits(), |e| Some(*e))), [1, 2, 3]);
+        let mut weights = m.views.weights.clone();
+        weights.extend([0.3, 0.2]);
+        m.refine = Some(Refine {
+            depth: 10,
+            views: ShapeWeights {
+                weights,
+                scale: 20.0,
+            },
+            single: ShapeWeights {
+                weights: vec![0.0; N_REFINED],
+                scale: 1.0,
+            },
+        });
+        assert!(m.validate().is_ok());
+        let out = m.refine(hits(), |e| Some(*e));
+        assert_eq!(ids(&out), [2, 3, 1]);
+        for (h, e) in &out {
+            let r = h.rank.as_ref().unwrap();
+            assert_eq!(r.parts.len(), N_REFINED);
+            assert_eq!(r.parts[N_FEATURES].name, "correspondences");
+            assert_eq!(r.parts[N_FEATURES + 1].value, e.similarity);
+            assert_eq!(r.final_score, r.parts.iter().map(|p| p.part).sum::<f64>());
+            assert_eq!(h.score, r.final_score);
+        }
+        let base = m.score(Shape::Views, &f).final_score;
+        assert!((out[0].0.score - (base + 0.3 * 0.9 + 0.2 * 0.8)).abs() < 1e-12);
+        // Only the first `depth`: the rest follow as they came.
+        m.refine.as_mut().unwrap().depth = 2;
+        assert_eq!(ids(&m.refine(hits(), |e| Some(*e))), [2, 1, 3]);
+        m.refine.as_mut().unwrap().depth = 10;
+        // One unknown: the hits as they came.
+        let out = m.refine(hits(), |e| (e.matched > 0.2).then_some(*e));
+        assert_eq!(ids(&out), [1, 2, 3]);
+        assert_eq!(out[0].0.rank.as_ref().unwrap().parts.len(), N_FEATURES);
+        // A second stage must fit the features and the depth the candidates.
+        let mut bad = m.clone();
+        bad.refine.as_mut().unwrap().views.weights.pop();
+        assert!(bad.validate().unwrap_err().contains("refine.views"));
+        let mut bad = m.clone();
+        bad.refine.as_mut().unwrap().depth = 101;
+        assert!(bad.validate().is_err());
+        assert_eq!(m.refine_depth(), 10);
+        assert_eq!(
+            NodeEvidence::of(&[(0, 1, 0.9), (2, 0, 0.6)], 4),
+            NodeEvidence {
+                matched: 0.5,
+                similarity: 0.375
+            }
+        );
     }
 }

@@ -21,7 +21,9 @@ use super::matches::{RecentMatch, RecentQuery};
 use super::place_graphs::{MatchSeed, PlaceGraph};
 use crate::graph::{Node, SceneGraph};
 use crate::search::confidence::{AnswerConfidence, Assessment};
-use crate::search::dense::{dot, dot_each};
+use crate::search::dense::dot;
+use crate::search::explain::correspondences;
+use crate::search::rerank::NodeEvidence;
 use crate::search::{ExplainOptions, Hit, explain};
 
 /// Correspondences listed per candidate in the query response.
@@ -36,15 +38,24 @@ pub struct Ranked {
     pub explain_ms: f64,
 }
 
+/// A hit's place graph (when read) and its node correspondences (when known).
+struct Matched {
+    graph: Option<Arc<PlaceGraph>>,
+    found: Option<Vec<(usize, usize, f64)>>,
+}
+
 impl Service {
     /// The response candidates of `hits` with their strongest node correspondences, and the
     /// answer's `confidence` with the share of the query's objects its first candidate
-    /// matched (runs on the CPU pool; reads place graphs through the cache).
+    /// matched (runs on the CPU pool; reads place graphs through the cache). The learned
+    /// ranking's second stage re-scores the hits with those correspondences first; then the
+    /// best `k` are kept.
     pub(super) fn rank_matches(
         &self,
         query: &Arc<RecentQuery>,
         hits: Vec<Hit>,
-        confidence: Option<&Assessment>,
+        k: usize,
+        frames: usize,
         min_confidence: f64,
     ) -> Result<Ranked, ServiceError> {
         let started = Instant::now();
@@ -99,55 +110,72 @@ impl Service {
         let query_vectors: Vec<&[f32]> = query_vectors.iter().map(|v| &**v).collect();
         let threshold = ExplainOptions::default().threshold;
 
-        let mut candidates = Vec::with_capacity(hits.len());
-        let mut matches = Vec::with_capacity(hits.len());
+        // Each hit's correspondences: none for a place deleted since the search, unknown
+        // (`None`) when its graph could not be read.
+        let with_nodes: Vec<(Hit, Matched)> = hits
+            .into_iter()
+            .zip(graphs)
+            .map(|(hit, graph)| {
+                let found = match &graph {
+                    Some(g) => {
+                        let place_vectors: Vec<&[f32]> = g
+                            .vectors
+                            .get()
+                            .map(|vs| vs.iter().map(|v| &**v).collect())
+                            .unwrap_or_default();
+                        Some(correspondences(&query_vectors, &place_vectors, threshold))
+                    }
+                    None => (!graphs_unknown).then(Vec::new),
+                };
+                (hit, Matched { graph, found })
+            })
+            .collect();
+        let query_nodes = query_phrases.len();
+        let mut with_nodes = match loaded.models.ranker.as_ref() {
+            Some(model) => model.refine(with_nodes, |m| {
+                m.found.as_deref().map(|f| NodeEvidence::of(f, query_nodes))
+            }),
+            None => with_nodes,
+        };
+        let confidence: Option<Assessment> = loaded.models.confidence.as_ref().map(|model| {
+            let hits: Vec<Hit> = with_nodes.iter().map(|(h, _)| h.clone()).collect();
+            let mut a = model.assess(&hits, frames);
+            a.candidates.truncate(k);
+            a
+        });
+        let confidence = confidence.as_ref();
+        with_nodes.truncate(k);
+
+        let mut candidates = Vec::with_capacity(with_nodes.len());
+        let mut matches = Vec::with_capacity(with_nodes.len());
         let mut answer = None;
-        for (rank, (hit, graph)) in hits.into_iter().zip(graphs.iter().cloned()).enumerate() {
-            let matched_nodes = match &graph {
-                Some(g) => {
-                    let place_vectors: Vec<&[f32]> = g
-                        .vectors
-                        .get()
-                        .map(|vs| vs.iter().map(|v| &**v).collect())
-                        .unwrap_or_default();
-                    let found = correspondences(&query_vectors, &place_vectors, threshold);
-                    if rank == 0 {
-                        // One place node per query node (an assignment): the share matched.
-                        let coverage = found.len() as f64 / query_phrases.len().max(1) as f64;
-                        answer = confidence.map(|a| {
-                            Arc::new(AnswerConfidence::new(
-                                a.confidence,
-                                &a.features,
-                                min_confidence,
-                                Some(coverage),
-                            ))
-                        });
-                    }
-                    found
-                        .into_iter()
-                        .take(MATCHED_NODES_LISTED)
-                        .map(|(i, j, similarity)| MatchedNode {
-                            query_node: query_phrases[i].clone(),
-                            place_node: g.phrases[j].clone(),
-                            similarity,
-                        })
-                        .collect()
-                }
-                // Deleted between search and explanation: nothing corresponds. Unread (the
-                // database away): how much corresponds is unknown.
-                None => {
-                    if rank == 0 {
-                        answer = confidence.map(|a| {
-                            Arc::new(AnswerConfidence::new(
-                                a.confidence,
-                                &a.features,
-                                min_confidence,
-                                (!graphs_unknown).then_some(0.0),
-                            ))
-                        });
-                    }
-                    Vec::new()
-                }
+        for (rank, (hit, Matched { graph, found })) in with_nodes.into_iter().enumerate() {
+            if rank == 0 {
+                // One place node per query node (an assignment): the share matched; unknown
+                // when the graph could not be read.
+                let coverage = found
+                    .as_ref()
+                    .map(|f| f.len() as f64 / query_nodes.max(1) as f64);
+                answer = confidence.map(|a| {
+                    Arc::new(AnswerConfidence::new(
+                        a.confidence,
+                        &a.features,
+                        min_confidence,
+                        coverage,
+                    ))
+                });
+            }
+            let matched_nodes = match (&graph, found) {
+                (Some(g), Some(found)) => found
+                    .into_iter()
+                    .take(MATCHED_NODES_LISTED)
+                    .map(|(i, j, similarity)| MatchedNode {
+                        query_node: query_phrases[i].clone(),
+                        place_node: g.phrases[j].clone(),
+                        similarity,
+                    })
+                    .collect(),
+                _ => Vec::new(),
             };
             // Time-ordered (UUID v7, same 32 hex digits as before): match ids are the key of
             // the `matches` table and its autoindex, where random ids made every insert touch
@@ -399,46 +427,6 @@ impl ExplainInputs {
         phrases.dedup();
         phrases
     }
-}
-
-/// The correspondences `(query node, place node, similarity)` of the optimal one-to-one
-/// assignment, exactly as [`explain`] finds them
-/// (the same integer weights, orientation and threshold), strongest first (ties in query
-/// order). An empty vector scores 0 with everything.
-pub fn correspondences(
-    query: &[&[f32]],
-    place: &[&[f32]],
-    threshold: f64,
-) -> Vec<(usize, usize, f64)> {
-    let (rows, cols) = (query.len(), place.len());
-    if rows == 0 || cols == 0 {
-        return Vec::new();
-    }
-    // A query node's similarities to every place node at once (`dot_each`: the bits of
-    // `dot`, three at a time); an empty vector is similar to nothing.
-    let mut row = Vec::with_capacity(cols);
-    let mut sim: Vec<f64> = Vec::with_capacity(rows * cols);
-    for q in query {
-        row.clear();
-        dot_each(q, place, &mut row);
-        sim.extend(row.iter().zip(place).map(|(&s, p)| {
-            if q.is_empty() || p.is_empty() {
-                0.0
-            } else {
-                f64::from(s)
-            }
-        }));
-    }
-    let at = |i: usize, j: usize| sim[i * cols + j];
-    let pairs = crate::search::explain::assign_by(rows, cols, at);
-    let mut found: Vec<(usize, usize, f64)> = pairs
-        .into_iter()
-        .map(|(i, j)| (i, j, at(i, j)))
-        .filter(|&(_, _, s)| s.is_finite() && s >= threshold)
-        .collect();
-    // Stable: equal similarities stay in query order, as the response always listed them.
-    found.sort_by(|a, b| b.2.total_cmp(&a.2));
-    found
 }
 
 #[cfg(test)]

@@ -14,16 +14,14 @@ use super::matches::RecentQuery;
 use crate::graph::SceneGraph;
 use crate::graph::stats::stats;
 use crate::search::alpha::AlphaStrategy;
-use crate::search::confidence::Assessment;
 use crate::search::{EngineQuery, Hit, Ranking, SearchFilter, SearchMode};
 
 /// Candidates returned when a query names no `k`.
 pub const DEFAULT_K: usize = 10;
 
 struct Scored {
+    /// At least `k`: as many as the confidence and the second stage read.
     hits: Vec<Hit>,
-    /// The calibrated confidences of the hits, and the evidence the first's was read from.
-    confidence: Option<Assessment>,
     mode: &'static str,
     scored: usize,
     encode_ms: f64,
@@ -162,7 +160,8 @@ impl Service {
                 let ranked = s.rank_matches(
                     &for_cpu,
                     std::mem::take(&mut scored.hits),
-                    scored.confidence.as_ref(),
+                    k,
+                    views.len().max(1),
                     min_confidence,
                 )?;
                 Ok((scored, ranked))
@@ -239,14 +238,16 @@ impl Service {
             .engine
             .read()
             .map_err(|_| ServiceError::Internal("index lock poisoned".into()))?;
-        // The confidence reads the first CONFIDENCE_TOP candidates, whatever k asks for.
-        let confidence_model = loaded.models.confidence.as_ref();
-        let depth = if confidence_model.is_some() {
-            k.max(crate::search::confidence::TOP)
-        } else {
-            k
-        };
-        let mut ranked = engine.rank(
+        // The confidence reads the first `confidence::TOP` candidates and the learned
+        // ranking's second stage re-scores its `refine_depth`, whatever k asks for.
+        let mut depth = k;
+        if loaded.models.confidence.is_some() {
+            depth = depth.max(crate::search::confidence::TOP);
+        }
+        if let (Ranking::Learned, Some(model)) = (ranking, loaded.models.ranker.as_ref()) {
+            depth = depth.max(model.refine_depth());
+        }
+        let ranked = engine.rank(
             &query,
             depth,
             mode,
@@ -255,17 +256,10 @@ impl Service {
             loaded.models.ranker.as_ref(),
             self.config.search.rerank.candidates,
         )?;
-        let confidence = confidence_model.map(|model| {
-            let mut a = model.assess(&ranked.hits, views.len().max(1));
-            a.candidates.truncate(k);
-            a
-        });
-        ranked.hits.truncate(k);
         metrics::histogram!("t2g_query_stage_seconds", "stage" => "rerank")
             .record(ranked.rerank_ms / 1e3);
         Ok(Scored {
             hits: ranked.hits,
-            confidence,
             mode: ranked.stats.mode,
             scored: ranked.stats.scored,
             encode_ms,

@@ -17,18 +17,20 @@ use crate::eval::dataset::Side;
 use crate::eval::recall::GroundTruth;
 use crate::graph::stats::stats;
 use crate::search::alpha::AlphaStrategy;
-use crate::search::rerank::{FeatureVector, N_FEATURES, Shape, ShapeWeights};
+use crate::search::rerank::{N_FEATURES, Shape, ShapeWeights};
 use crate::search::{Engine, EngineQuery, SearchFilter};
 
 /// One query's first-stage candidates: their features and which are positives.
 #[derive(Debug, Clone)]
-pub struct Candidates {
+pub struct Candidates<const N: usize = N_FEATURES> {
     pub shape: Shape,
-    pub features: Vec<FeatureVector>,
+    pub features: Vec<[f64; N]>,
     pub positive: Vec<bool>,
+    /// The candidates' place ids (database indices), in first-stage order.
+    pub ids: Vec<i64>,
 }
 
-impl Candidates {
+impl<const N: usize> Candidates<N> {
     pub fn has_positive(&self) -> bool {
         self.positive.iter().any(|&p| p)
     }
@@ -68,11 +70,13 @@ pub fn collect(
             shape: Shape::of(frames.len()),
             features: Vec::with_capacity(hits.len()),
             positive: Vec::with_capacity(hits.len()),
+            ids: Vec::with_capacity(hits.len()),
         };
         for hit in &hits {
             if let Some(f) = engine.features(&query, &prepared, hit.meta.id, &[]) {
                 c.features.push(f);
                 c.positive.push(positives.contains(&(hit.meta.id as usize)));
+                c.ids.push(hit.meta.id);
             }
         }
         out.push(c);
@@ -81,13 +85,13 @@ pub fn collect(
 }
 
 /// Options of [`fit`].
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct FitOptions {
     pub l2: f64,
     pub iterations: usize,
     pub learning_rate: f64,
-    /// Features left out (their weight stays 0): ablations.
-    pub without: [bool; N_FEATURES],
+    /// Features left out (their weight stays 0): ablations. Empty: none.
+    pub without: Vec<bool>,
 }
 
 impl Default for FitOptions {
@@ -96,34 +100,34 @@ impl Default for FitOptions {
             l2: 1e-3,
             iterations: 1500,
             learning_rate: 0.05,
-            without: [false; N_FEATURES],
+            without: Vec::new(),
         }
     }
 }
 
 /// The weights (on the softmax's scale) minimising the listwise loss over `data`'s queries
 /// that have a positive among their candidates, and the final mean loss.
-pub fn fit(data: &[&Candidates], options: FitOptions) -> ([f64; N_FEATURES], f64) {
-    let usable: Vec<&Candidates> = data.iter().copied().filter(|c| c.has_positive()).collect();
-    let mut w = [0.0; N_FEATURES];
+pub fn fit<const N: usize>(data: &[&Candidates<N>], options: FitOptions) -> ([f64; N], f64) {
+    let usable: Vec<&Candidates<N>> = data.iter().copied().filter(|c| c.has_positive()).collect();
+    let mut w = [0.0; N];
     if usable.is_empty() {
         return (w, 0.0);
     }
     let (b1, b2, eps) = (0.9, 0.999, 1e-8);
-    let mut m = [0.0; N_FEATURES];
-    let mut v = [0.0; N_FEATURES];
+    let mut m = [0.0; N];
+    let mut v = [0.0; N];
     let mut loss = 0.0;
     for t in 1..=options.iterations {
         let (l, mut g) = loss_and_gradient(&usable, &w);
         loss = l;
-        for ((gi, wi), out) in g.iter_mut().zip(&w).zip(&options.without) {
-            *gi = if *out {
+        for (i, (gi, wi)) in g.iter_mut().zip(&w).enumerate() {
+            *gi = if options.without.get(i).copied().unwrap_or(false) {
                 0.0
             } else {
                 *gi + 2.0 * options.l2 * wi
             };
         }
-        for i in 0..N_FEATURES {
+        for i in 0..N {
             m[i] = b1 * m[i] + (1.0 - b1) * g[i];
             v[i] = b2 * v[i] + (1.0 - b2) * g[i] * g[i];
             let mh = m[i] / (1.0 - b1.powi(t as i32));
@@ -135,9 +139,9 @@ pub fn fit(data: &[&Candidates], options: FitOptions) -> ([f64; N_FEATURES], f64
 }
 
 /// Mean of `−log Σ_positive softmax(w·x)` over the queries, and its gradient.
-fn loss_and_gradient(data: &[&Candidates], w: &[f64; N_FEATURES]) -> (f64, [f64; N_FEATURES]) {
+fn loss_and_gradient<const N: usize>(data: &[&Candidates<N>], w: &[f64; N]) -> (f64, [f64; N]) {
     let mut loss = 0.0;
-    let mut grad = [0.0; N_FEATURES];
+    let mut grad = [0.0; N];
     for c in data {
         let scores: Vec<f64> = c
             .features
@@ -170,7 +174,7 @@ fn loss_and_gradient(data: &[&Candidates], w: &[f64; N_FEATURES]) -> (f64, [f64;
 }
 
 /// Weights scaled so that the positive ones sum to 1, with that factor as `scale`.
-pub fn normalised(w: &[f64; N_FEATURES]) -> ShapeWeights {
+pub fn normalised(w: &[f64]) -> ShapeWeights {
     let scale: f64 = w.iter().filter(|x| **x > 0.0).sum();
     let scale = if scale > 0.0 { scale } else { 1.0 };
     ShapeWeights {
@@ -181,8 +185,8 @@ pub fn normalised(w: &[f64; N_FEATURES]) -> ShapeWeights {
 
 /// Recall@K in percent of `data` re-ranked with `weights` (ties keep the first stage's
 /// order); a query without a positive among its candidates is a miss, as it is when served.
-pub fn rerank_recall(
-    data: &[&Candidates],
+pub fn rerank_recall<const N: usize>(
+    data: &[&Candidates<N>],
     weights: &[f64],
     ks: &[usize],
     evaluated: usize,
@@ -239,6 +243,7 @@ mod tests {
                 shape: Shape::Views,
                 features: Vec::new(),
                 positive: Vec::new(),
+                ids: Vec::new(),
             };
             for j in 0..20 {
                 let positive = j == q % 20;
@@ -280,6 +285,7 @@ mod tests {
             shape: Shape::Single,
             features: vec![[0.5; N_FEATURES]; 3],
             positive: vec![false; 3],
+            ids: vec![0; 3],
         };
         let refs = vec![&c];
         assert_eq!(fit(&refs, FitOptions::default()).0, [0.0; N_FEATURES]);
