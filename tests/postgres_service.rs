@@ -58,6 +58,14 @@ async fn the_service_keeps_its_places_and_matches_in_postgres() {
         )
         .await;
     assert_eq!(again["candidates"][0]["place_id"], first["place_id"]);
+    // The same places again as a second traversal, which no query has ranked yet: the
+    // queries above read (and cached) the graphs of all ten first ones, since an answer
+    // reads its first ten candidates' graphs whatever k is.
+    let job = app
+        .import(&fixture("traversal-small.jsonl"), Some("second"))
+        .await;
+    assert_eq!(job["status"], "succeeded", "{job}");
+    assert_eq!(job["done"], 10);
 
     // The database goes down: queries still answer from memory; a write is refused with
     // 503, problem JSON and Retry-After, and nothing is half-written.

@@ -323,13 +323,7 @@ pub fn run_train_ranker(args: TrainRankerArgs, config: &Config) -> anyhow::Resul
         let data = of_shape(&train, shape);
         let mut best: Option<(f64, f64, f64, [f64; FEATURES.len()])> = None;
         for &l2 in &args.l2 {
-            let (w, loss) = fit(
-                &data,
-                FitOptions {
-                    l2,
-                    ..FitOptions::default()
-                },
-            );
+            let (w, loss) = fit(&data, FitOptions::with_l2(l2));
             let mut recall = BTreeMap::new();
             let (mut r1, mut r5, mut n) = (0.0f64, 0.0f64, 0.0f64);
             for (name, c) in &select.sets {
@@ -411,13 +405,7 @@ pub fn run_train_ranker(args: TrainRankerArgs, config: &Config) -> anyhow::Resul
             );
             let mut best: Option<(f64, f64, f64, [f64; N_REFINED])> = None;
             for &l2 in &args.l2 {
-                let (w, loss) = fit(
-                    &data,
-                    FitOptions {
-                        l2,
-                        ..FitOptions::default()
-                    },
-                );
+                let (w, loss) = fit(&data, FitOptions::with_l2(l2));
                 let (r1, r5) = mean_recall(&select_sets, &select.evaluated, &w);
                 eprintln!(
                     "{} second stage l2={l2}: train loss {loss:.4}, selection mean R@1 {r1:.2} R@5 {r5:.2}",

@@ -237,24 +237,11 @@ impl RankerModel {
 
     /// The score of `features` for a query of `shape`, as named parts.
     pub fn score(&self, shape: Shape, features: &FeatureVector) -> RankBreakdown {
-        let w = self.weights(shape);
-        let parts: Vec<RankPart> = FEATURES
-            .iter()
-            .zip(features)
-            .zip(&w.weights)
-            .map(|((name, &value), &weight)| RankPart {
-                name: (*name).to_owned(),
-                value,
-                weight,
-                part: weight * value,
-            })
-            .collect();
-        let final_score = parts.iter().map(|p| p.part).sum();
-        RankBreakdown {
+        RankBreakdown::of(
             shape,
-            parts,
-            final_score,
-        }
+            FEATURES.iter().copied().zip(features.iter().copied()),
+            &self.weights(shape).weights,
+        )
     }
 
     /// How many of the best candidates the second stage re-scores (0: no second stage).
@@ -294,27 +281,15 @@ impl RankerModel {
             .enumerate()
             .map(|(order, ((mut hit, payload), e))| {
                 if let Some(base) = &hit.rank {
-                    let w = refine.weights(base.shape);
                     let values = base.parts.iter().map(|p| p.value).chain(e.values());
-                    let parts: Vec<RankPart> = FEATURES
-                        .iter()
-                        .chain(&NODE_FEATURES)
-                        .zip(values)
-                        .zip(&w.weights)
-                        .map(|((name, value), &weight)| RankPart {
-                            name: (*name).to_owned(),
-                            value,
-                            weight,
-                            part: weight * value,
-                        })
-                        .collect();
-                    let final_score = parts.iter().map(|p| p.part).sum();
-                    hit.score = final_score + hit.geo.as_ref().map_or(0.0, |g| g.part);
-                    hit.rank = Some(RankBreakdown {
-                        shape: base.shape,
-                        parts,
-                        final_score,
-                    });
+                    let names = FEATURES.iter().chain(&NODE_FEATURES).copied();
+                    let rank = RankBreakdown::of(
+                        base.shape,
+                        names.zip(values),
+                        &refine.weights(base.shape).weights,
+                    );
+                    hit.score = rank.final_score + hit.geo.as_ref().map_or(0.0, |g| g.part);
+                    hit.rank = Some(rank);
                 }
                 (order, (hit, payload))
             })
@@ -343,6 +318,27 @@ pub struct RankBreakdown {
     /// `Σ part`.
     #[serde(rename = "final")]
     pub final_score: f64,
+}
+
+impl RankBreakdown {
+    /// `weight · value` for each named value, and their sum.
+    fn of<'n>(shape: Shape, values: impl Iterator<Item = (&'n str, f64)>, weights: &[f64]) -> Self {
+        let parts: Vec<RankPart> = values
+            .zip(weights)
+            .map(|((name, value), &weight)| RankPart {
+                name: name.to_owned(),
+                value,
+                weight,
+                part: weight * value,
+            })
+            .collect();
+        let final_score = parts.iter().map(|p| p.part).sum();
+        Self {
+            shape,
+            parts,
+            final_score,
+        }
+    }
 }
 
 /// Terms only the re-ranker reads, of a place or a query.

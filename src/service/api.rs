@@ -142,8 +142,9 @@ pub struct QueryIn {
     #[schema(value_type = Option<String>)]
     pub mode: Option<SearchMode>,
     /// `learned` (the first stage's candidates re-scored by the trained linear model over
-    /// named evidence), `fusion` (the first stage alone) or `paper` (`α·cosine + (1−α)·kernel`,
-    /// with `alpha_strategy` and `alpha`); default from `search.rerank.ranking`.
+    /// named evidence, its 10 best again with their node correspondences), `fusion` (the
+    /// first stage alone) or `paper` (`α·cosine + (1−α)·kernel`, with `alpha_strategy` and
+    /// `alpha`); default from `search.rerank.ranking`.
     #[serde(default)]
     pub ranking: Option<Ranking>,
     #[serde(default)]

@@ -94,6 +94,16 @@ pub struct FitOptions {
     pub without: Vec<bool>,
 }
 
+impl FitOptions {
+    /// The default options with L2 strength `l2`.
+    pub fn with_l2(l2: f64) -> Self {
+        Self {
+            l2,
+            ..Self::default()
+        }
+    }
+}
+
 impl Default for FitOptions {
     fn default() -> Self {
         Self {

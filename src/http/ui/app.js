@@ -509,9 +509,10 @@
   const PART_COLOURS = {
     chars: '#4e79a7', semantic: '#f28e2b', words: '#e15759', neighbours: '#76b7b2',
     views_best: '#59a14f', lexical: '#edc948', structural: '#b07aa1', views: '#ff9da7',
-    views_adjacent: '#9c755f', char_views: '#bab0ac', geo: '#1d3f72', other: '#6b6b6b',
+    views_adjacent: '#9c755f', char_views: '#bab0ac', correspondences: '#8cd17d',
+    correspondence_similarity: '#b6992d', geo: '#1d3f72', other: '#6b6b6b',
   };
-  const EXTRA_COLOURS = ['#8cd17d', '#b6992d', '#499894', '#d37295', '#a0cbe8', '#ffbe7d', '#86bcb6', '#f1ce63'];
+  const EXTRA_COLOURS = ['#499894', '#d37295', '#a0cbe8', '#ffbe7d', '#86bcb6', '#f1ce63'];
 
   function partColour(name) {
     if (PART_COLOURS[name]) return PART_COLOURS[name];
