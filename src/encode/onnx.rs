@@ -108,7 +108,7 @@ pub struct OnnxOptions {
     pub model_file: Option<String>,
     /// Phrases per ONNX Runtime call.
     pub batch_size: usize,
-    /// Truncation length in tokens, [CLS] and [SEP] included.
+    /// Truncation length in tokens, `[CLS]` and `[SEP]` included.
     pub max_tokens: usize,
     /// Let idle ONNX Runtime worker threads spin briefly before sleeping (ONNX Runtime's own
     /// default). Off by default: on a 2-core machine shared with other work, spinning workers

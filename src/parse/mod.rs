@@ -81,7 +81,7 @@
 //!   "towards the camera", "on top") are dropped: they describe the picture, not the place.
 //! * Coordinated phrases in one item ("a storefront and a traffic light") are separate nodes
 //!   without an edge between them.
-//! * Transient things become nodes here and are removed by [`crate::graph::normalize`] (with
+//! * Transient things become nodes here and are removed by [`crate::graph::normalize()`] (with
 //!   their edges and attributes that mention them), so "a parking lot filled with cars" keeps
 //!   only the parking lot, and what the text said about them ("parked", "walking") leaves
 //!   with them. "Traffic" as an object is transient (the vocabulary maps it to `vehicle`);

@@ -15,7 +15,7 @@
 //! Fast mode stays exact: a group is skipped only when none of its members could rank.
 //!
 //! Groups form around leaders, in slot order: a place joins the group of its nearest leader
-//! when their cosine is at least [`MIN_COSINE`] and the group is not full, and otherwise
+//! when their cosine is at least `MIN_COSINE` and the group is not full, and otherwise
 //! leads a group of its own. The nearest leader comes from a small HNSW index over the
 //! leaders alone: among near duplicates HNSW's recall drops (a leader's 256 nearest places at
 //! 100k synthetic places held only a third of its 200 copies), while leaders are far apart.

@@ -3,7 +3,7 @@
 //! - [`engine`]: the ranking engine (exact and fast modes) over embeddings, node-phrase terms
 //!   and shortest-path feature maps;
 //! - [`alpha`]: how α is chosen per query;
-//! - [`explain`]: why a place matched (node correspondences, agreeing relations, shared
+//! - [`explain`](mod@explain): why a place matched (node correspondences, agreeing relations, shared
 //!   shortest-path features and the fused score breakdown);
 //! - [`geo`]: the optional geographic prior.
 

@@ -24,6 +24,14 @@
 //! `t2g train-ranker` (listwise softmax over the first stage's candidates, see
 //! `crate::train::ranker`) and scaled so that the positive ones sum to 1; `scale` is the
 //! softmax temperature's inverse the training found, kept for calibration.
+//!
+//! A model may carry a second stage ([`Refine`]): the first `depth` re-ranked hits are
+//! re-scored by another linear model over the same features and [`NODE_FEATURES`], the node
+//! correspondences of query and place. Those need the places' graphs and phrase vectors,
+//! which the index does not hold, so the caller computes them (the service from its
+//! place-graph cache, where the answer's matched objects come from; `t2g eval` from the
+//! encoder) and [`RankerModel::refine`] applies them. On the selection split it was worth
+//! +1.8 R@1 for frames and +0.5 for one frame (`models/ranker/README.md`).
 
 use std::path::Path;
 

@@ -5,9 +5,9 @@
 //! from (see [`super::explained`]), not the explanation itself; explanations computed for
 //! `GET /explain` are cached too.
 //!
-//! The writer takes the queries that arrive within [`LINGER`] into one transaction, and stores a
+//! The writer takes the queries that arrive within `LINGER` into one transaction, and stores a
 //! place graph only the first time a match refers to its content, then again every
-//! [`GRAPH_REFRESH_MS`] while matches use it, which moves its `used_at` for pruning (it
+//! `GRAPH_REFRESH_MS` while matches use it, which moves its `used_at` for pruning (it
 //! remembers when it wrote each; pruning, which may delete graphs, goes through it and makes
 //! it forget).
 

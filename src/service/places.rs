@@ -154,7 +154,7 @@ impl Service {
 
     /// Adds or replaces the stored place in the in-memory index (call once the place is
     /// committed: this also drops its cached graph). Returns the index's share of tombstones
-    /// (for [`Service::compact_soon`]).
+    /// (for `Service::compact_soon`).
     pub fn index_place(&self, id: i64, prepared: &PreparedPlace) -> Result<f64, ServiceError> {
         self.index_places(&[(id, prepared)], false)
     }

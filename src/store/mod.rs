@@ -12,7 +12,7 @@
 //!
 //! Each concern has its own file, each adding an `impl Store` block that says what the store
 //! does; the SQL itself is in `sql/`, written once and compiled for each backend (see
-//! [`backends`]), with the few differences of dialect in [`Dialect`].
+//! `backends`), with the few differences of dialect in `Dialect`.
 
 mod caption_cache;
 mod changes;
