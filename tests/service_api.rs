@@ -632,13 +632,7 @@ async fn explanations_on_demand_agree_with_candidates_and_stay_as_of_query_time(
         &top_matched(&e["explanation"])
     );
     let late_explanation = e;
-    let r = app
-        .client
-        .delete(app.url(&format!("/places/{id}")))
-        .send()
-        .await
-        .expect("delete");
-    assert_eq!(r.status(), 204);
+    assert_eq!(app.delete(&format!("/places/{id}")).await, 204);
     let (status, e) = app.get_json(&format!("/explain/{late_id}")).await;
     assert_eq!(status, 200, "{e}");
     assert_eq!(
@@ -811,13 +805,7 @@ async fn frames_queries_upserts_geo_prior_and_restart() {
         )
         .await;
     assert_eq!(out["candidates"][0]["place_id"], id, "{out}");
-    let r = app
-        .client
-        .delete(app.url(&format!("/places/{id}")))
-        .send()
-        .await
-        .expect("delete");
-    assert_eq!(r.status(), 204);
+    assert_eq!(app.delete(&format!("/places/{id}")).await, 204);
     let (status, _) = app.get_json(&format!("/places/{id}")).await;
     assert_eq!(status, 404);
     let (_, out) = app
@@ -1459,13 +1447,7 @@ async fn deletes_are_compacted_in_the_background() {
     let deleted: Vec<i64> = ids(&before).into_iter().skip(1).step_by(3).collect();
     assert_eq!(deleted.len(), 3);
     for id in &deleted {
-        let r = app
-            .client
-            .delete(app.url(&format!("/places/{id}")))
-            .send()
-            .await
-            .expect("delete");
-        assert_eq!(r.status(), 204);
+        assert_eq!(app.delete(&format!("/places/{id}")).await, 204);
         let (status, out) = app.post_json("/queries", &query).await;
         assert_eq!(status, 200, "{out}");
         assert!(!ids(&out).contains(id), "a deleted place is never returned");

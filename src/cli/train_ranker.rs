@@ -169,18 +169,11 @@ fn of_shape<'s>(split: &'s Split<'_>, shape: Shape) -> Vec<&'s Candidates> {
 
 /// Mean over the selection split's query sets of `shape` of Recall@1 and @5 with `w`.
 fn mean_selection_recall(select: &Split, shape: Shape, w: &[f64]) -> (f64, f64) {
-    let (mut r1, mut r5, mut n) = (0.0f64, 0.0f64, 0.0f64);
-    for (name, c) in &select.sets {
+    let sets = select.sets.iter().map(|(name, c)| {
         let of: Vec<&Candidates> = c.iter().filter(|c| c.shape == shape).collect();
-        if of.is_empty() {
-            continue;
-        }
-        let r = rerank_recall(&of, w, &[1, 5], select.evaluated[name]);
-        r1 += r[&1];
-        r5 += r[&5];
-        n += 1.0;
-    }
-    (r1 / n.max(1.0), r5 / n.max(1.0))
+        (name.as_str(), of)
+    });
+    mean_recall(sets, &select.evaluated, w)
 }
 
 /// One JSON line per query: its split, set, shape, candidates' features and positives.
@@ -255,21 +248,31 @@ fn refined(
     sets
 }
 
-/// Mean over the query sets of Recall@1 and @5 with `w`.
-fn mean_recall<const N: usize>(
-    sets: &[(String, Vec<Candidates<N>>)],
+/// Mean over the (non-empty) query sets of Recall@1 and @5 with `w`.
+fn mean_recall<'c, const N: usize>(
+    sets: impl IntoIterator<Item = (&'c str, Vec<&'c Candidates<N>>)>,
     evaluated: &BTreeMap<String, usize>,
     w: &[f64],
 ) -> (f64, f64) {
-    let (mut r1, mut r5) = (0.0, 0.0);
-    for (name, c) in sets {
-        let refs: Vec<&Candidates<N>> = c.iter().collect();
-        let r = rerank_recall(&refs, w, &[1, 5], evaluated[name]);
+    let (mut r1, mut r5, mut n) = (0.0f64, 0.0f64, 0.0f64);
+    for (name, of) in sets {
+        if of.is_empty() {
+            continue;
+        }
+        let r = rerank_recall(&of, w, &[1, 5], evaluated[name]);
         r1 += r[&1];
         r5 += r[&5];
+        n += 1.0;
     }
-    let n = sets.len().max(1) as f64;
-    (r1 / n, r5 / n)
+    (r1 / n.max(1.0), r5 / n.max(1.0))
+}
+
+/// `refined` sets as [`mean_recall`] takes them.
+fn as_sets<const N: usize>(
+    sets: &[(String, Vec<Candidates<N>>)],
+) -> impl Iterator<Item = (&str, Vec<&Candidates<N>>)> {
+    sets.iter()
+        .map(|(name, c)| (name.as_str(), c.iter().collect()))
 }
 
 fn file_entry(path: &Path) -> anyhow::Result<serde_json::Value> {
@@ -398,7 +401,7 @@ pub fn run_train_ranker(args: TrainRankerArgs, config: &Config) -> anyhow::Resul
                 train_sets.iter().flat_map(|(_, c)| c.iter()).collect();
             let mut base_weights = base.clone();
             base_weights.extend([0.0; NODE_FEATURES.len()]);
-            let (b1, b5) = mean_recall(&select_sets, &select.evaluated, &base_weights);
+            let (b1, b5) = mean_recall(as_sets(&select_sets), &select.evaluated, &base_weights);
             eprintln!(
                 "{} second stage: the re-ranker alone, selection mean R@1 {b1:.2} R@5 {b5:.2}",
                 shape.as_str()
@@ -406,7 +409,7 @@ pub fn run_train_ranker(args: TrainRankerArgs, config: &Config) -> anyhow::Resul
             let mut best: Option<(f64, f64, f64, [f64; N_REFINED])> = None;
             for &l2 in &args.l2 {
                 let (w, loss) = fit(&data, FitOptions::with_l2(l2));
-                let (r1, r5) = mean_recall(&select_sets, &select.evaluated, &w);
+                let (r1, r5) = mean_recall(as_sets(&select_sets), &select.evaluated, &w);
                 eprintln!(
                     "{} second stage l2={l2}: train loss {loss:.4}, selection mean R@1 {r1:.2} R@5 {r5:.2}",
                     shape.as_str()

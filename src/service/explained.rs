@@ -131,25 +131,26 @@ impl Service {
             })
             .collect();
         let query_nodes = query_phrases.len();
-        let mut with_nodes = match loaded.models.ranker.as_ref() {
+        let with_nodes = match loaded.models.ranker.as_ref() {
             Some(model) => model.refine(with_nodes, |m| {
                 m.found.as_deref().map(|f| NodeEvidence::of(f, query_nodes))
             }),
             None => with_nodes,
         };
+        let (mut hits, mut matched): (Vec<Hit>, Vec<Matched>) = with_nodes.into_iter().unzip();
         let confidence: Option<Assessment> = loaded.models.confidence.as_ref().map(|model| {
-            let hits: Vec<Hit> = with_nodes.iter().map(|(h, _)| h.clone()).collect();
             let mut a = model.assess(&hits, frames);
             a.candidates.truncate(k);
             a
         });
         let confidence = confidence.as_ref();
-        with_nodes.truncate(k);
+        hits.truncate(k);
+        matched.truncate(k);
 
-        let mut candidates = Vec::with_capacity(with_nodes.len());
-        let mut matches = Vec::with_capacity(with_nodes.len());
+        let mut candidates = Vec::with_capacity(hits.len());
+        let mut matches = Vec::with_capacity(hits.len());
         let mut answer = None;
-        for (rank, (hit, Matched { graph, found })) in with_nodes.into_iter().enumerate() {
+        for (rank, (hit, Matched { graph, found })) in hits.into_iter().zip(matched).enumerate() {
             if rank == 0 {
                 // One place node per query node (an assignment): the share matched; unknown
                 // when the graph could not be read.

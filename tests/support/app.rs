@@ -114,6 +114,17 @@ impl TestApp {
         (status, r.json().await.unwrap_or(Value::Null))
     }
 
+    /// `DELETE path`; returns the status.
+    pub async fn delete(&self, path: &str) -> u16 {
+        self.client
+            .delete(self.url(path))
+            .send()
+            .await
+            .expect("delete")
+            .status()
+            .as_u16()
+    }
+
     /// Uploads a JSONL traversal and waits until its job finishes; returns the final status.
     pub async fn import(&self, jsonl: &str, traversal: Option<&str>) -> Value {
         let path = match traversal {
