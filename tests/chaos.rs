@@ -480,8 +480,18 @@ async fn chaos_rounds_lose_no_acknowledged_write() {
         }
         let mut faults = 0;
         for handle in readers {
-            let (_, f) = handle.await.expect("reader");
-            faults += f;
+            match handle.await {
+                Ok((_, f)) => faults += f,
+                // A server-side panic is logged with its place in the code: show it.
+                Err(e) => panic!(
+                    "reader: {e:?}; the server logged: {:?}",
+                    server
+                        .log()
+                        .into_iter()
+                        .filter(|l| l.contains("panicked") || l.contains("ERROR"))
+                        .collect::<Vec<_>>()
+                ),
+            }
         }
 
         // The crashed database is sound.

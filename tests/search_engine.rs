@@ -301,6 +301,15 @@ fn upsert_replaces_remove_hides_and_compact_keeps_rankings() {
     let mut replaced = places(&w).swap_remove(10);
     replaced.embedding = w.embeddings[50].iter().map(|x| -x).collect();
     engine.upsert(replaced).expect("upsert");
+    // Until the refresh, the derived weights miss the new slot: a search says so rather
+    // than read past them.
+    assert!(engine.needs_refresh());
+    assert_eq!(
+        engine
+            .search(&query, 5, SearchMode::Exact, &SearchFilter::default())
+            .map(|_| ()),
+        Err(EngineError::Stale)
+    );
     engine.refresh();
     assert_eq!(engine.len(), 200);
     assert_eq!(engine.stats().tombstones, 1);

@@ -46,6 +46,10 @@ pub enum EngineError {
     Score(#[from] ExplainError),
     #[error("the learned ranking needs a ranker model (models.ranker_dir)")]
     NoRanker,
+    /// Writes since the last [`Engine::refresh`]: the derived weights do not cover every
+    /// place yet, and searching would read past them.
+    #[error("the index changed since its last refresh")]
+    Stale,
 }
 
 /// What a ranking reports about a place besides its score.
@@ -621,7 +625,7 @@ impl Engine {
     }
 
     /// The `k` best places for `query`, best first (ties broken by insertion order).
-    /// Call [`Engine::refresh`] first if [`Engine::needs_refresh`].
+    /// [`EngineError::Stale`] unless [`Engine::refresh`] ran since the last write.
     pub fn search(
         &self,
         query: &EngineQuery,
@@ -629,6 +633,9 @@ impl Engine {
         mode: SearchMode,
         filter: &SearchFilter,
     ) -> Result<(Vec<Hit>, SearchStats), EngineError> {
+        if self.needs_refresh() {
+            return Err(EngineError::Stale);
+        }
         if query.embedding.len() != self.dim() {
             return Err(EngineError::Dimension {
                 expected: self.dim(),
