@@ -115,6 +115,35 @@ fn served_vectors_do_not_depend_on_the_batch() {
     assert_eq!(alone, batch[1]);
 }
 
+/// With two sessions, one call's phrases run on two threads at once: the vectors, and their
+/// order, are those of each phrase encoded alone on one session.
+#[test]
+fn phrases_spread_over_sessions_give_the_same_vectors_in_order() {
+    let two = OnnxPhraseEncoder::load_with(
+        &models_dir(),
+        &t2g::encode::OnnxOptions {
+            threads: 1,
+            sessions: 2,
+            ..Default::default()
+        },
+    )
+    .unwrap_or_else(|e| panic!("loading the served encoder with 2 sessions failed: {e}"));
+    let phrases: Vec<String> = (0..23)
+        .map(|i| {
+            format!(
+                "{} {i}",
+                ["red brick church", "left of", "tall palm tree"][i % 3]
+            )
+        })
+        .collect();
+    let refs: Vec<&str> = phrases.iter().map(String::as_str).collect();
+    let spread = two.encode(&refs).unwrap();
+    assert_eq!(spread.len(), refs.len());
+    for (p, v) in refs.iter().zip(&spread) {
+        assert_eq!(v, &served().encode_one(p).unwrap(), "{p:?}");
+    }
+}
+
 /// Recall@K of ranking the validation places by the mean of their node-phrase vectors.
 fn mean_phrase_recall(encoder: &OnnxPhraseEncoder) -> (f64, f64) {
     use t2g::encode::gat::EncoderFeatures;

@@ -64,6 +64,15 @@
 //!
 //! Measured before and not kept: quantising per tensor (cosine 0.97 on average, 0.93 at
 //! worst), which is what an earlier trial of dynamic int8 used (cosine 0.87 there).
+//! Quantising each *token's* activations on its own scale (max |x| / 127, zero point 128:
+//! ONNX Runtime's `MatMulInteger` takes only a scalar zero point), so that a phrase's vector is
+//! the same alone or in a batch and a query's phrases could share one run: exactly
+//! batch-independent and closer to the reference (cosine 0.9955 on average, 0.9915 at worst,
+//! over 400 validation phrases, against 0.9926 / 0.9854), but no faster, because the int8
+//! model's cost grows with the tokens rather than per run: 6 phrases in one run 17.8 ms
+//! against 16.9 ms one per run for this model (one thread, AMD EPYC, 2026-12-18, medians of
+//! 30). It also needs `MatMulIntegerToFloatFusion` disabled, which assumes one activation
+//! scale and otherwise silently gives cosine ~0.73.
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -661,8 +670,8 @@ impl PhraseEncoder for OnnxPhraseEncoder {
             .iter()
             .map(|&i| encodings[i].get_ids().len())
             .collect();
-        let mut out: Vec<Vec<f32>> = vec![Vec::new(); phrases.len()];
-        for range in length_groups(&lens, self.batch_size) {
+        let chunks = length_groups(&lens, self.batch_size);
+        let run = |range: &std::ops::Range<usize>| -> Result<Vec<Vec<f32>>, EncodeError> {
             let chunk: Vec<&Encoding> = order[range.clone()]
                 .iter()
                 .map(|&i| &encodings[i])
@@ -674,9 +683,81 @@ impl PhraseEncoder for OnnxPhraseEncoder {
                     self.dim
                 )));
             }
-            for (&i, v) in order[range].iter().zip(vectors) {
+            Ok(vectors)
+        };
+        let mut out: Vec<Vec<f32>> = vec![Vec::new(); phrases.len()];
+        for (range, vectors) in chunks.iter().zip(self.run_chunks(&chunks, run)?) {
+            for (&i, v) in order[range.clone()].iter().zip(vectors) {
                 out[i] = v;
             }
+        }
+        Ok(out)
+    }
+}
+
+impl OnnxPhraseEncoder {
+    /// `run` over every chunk, results in chunk order. With several sessions, the chunks of
+    /// one call are spread over as many threads (this one and helpers), each taking the next
+    /// chunk and a free session: a query's novel phrases, one run each with the int8 model,
+    /// would otherwise take turns on one core while the other idles. A chunk's vectors do not
+    /// depend on the thread or session that ran it. When every session is busy (a loaded
+    /// server), the helpers wait for one like any caller, so this adds no work, only threads.
+    fn run_chunks<T: Send>(
+        &self,
+        chunks: &[std::ops::Range<usize>],
+        run: impl Fn(&std::ops::Range<usize>) -> Result<T, EncodeError> + Sync,
+    ) -> Result<Vec<T>, EncodeError> {
+        let threads = self.sessions.len().min(chunks.len());
+        if threads <= 1 {
+            return chunks.iter().map(run).collect();
+        }
+        let next = AtomicUsize::new(0);
+        let work = || {
+            let mut done = Vec::new();
+            loop {
+                let c = next.fetch_add(1, Ordering::Relaxed);
+                let Some(range) = chunks.get(c) else {
+                    return done;
+                };
+                let result = run(range);
+                let failed = result.is_err();
+                done.push((c, result));
+                if failed {
+                    // The others stop at their next chunk.
+                    next.store(chunks.len(), Ordering::Relaxed);
+                    return done;
+                }
+            }
+        };
+        let mut results: Vec<Option<Result<T, EncodeError>>> =
+            (0..chunks.len()).map(|_| None).collect();
+        std::thread::scope(|scope| {
+            let helpers: Vec<_> = (1..threads).map(|_| scope.spawn(work)).collect();
+            let mut all = work();
+            for h in helpers {
+                match h.join() {
+                    Ok(done) => all.extend(done),
+                    Err(panic) => std::panic::resume_unwind(panic),
+                }
+            }
+            for (c, r) in all {
+                results[c] = Some(r);
+            }
+        });
+        // A chunk is missing only after another failed: that error is returned first.
+        let mut out = Vec::with_capacity(chunks.len());
+        let mut missing = false;
+        for r in results {
+            match r {
+                Some(Ok(v)) => out.push(v),
+                Some(Err(e)) => return Err(e),
+                None => missing = true,
+            }
+        }
+        if missing {
+            return Err(EncodeError::Output(
+                "a chunk of phrases was not encoded".into(),
+            ));
         }
         Ok(out)
     }
