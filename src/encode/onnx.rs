@@ -729,9 +729,7 @@ impl OnnxPhraseEncoder {
                 }
             }
         };
-        let mut results: Vec<Option<Result<T, EncodeError>>> =
-            (0..chunks.len()).map(|_| None).collect();
-        std::thread::scope(|scope| {
+        let mut all = std::thread::scope(|scope| {
             let helpers: Vec<_> = (1..threads).map(|_| scope.spawn(work)).collect();
             let mut all = work();
             for h in helpers {
@@ -740,21 +738,15 @@ impl OnnxPhraseEncoder {
                     Err(panic) => std::panic::resume_unwind(panic),
                 }
             }
-            for (c, r) in all {
-                results[c] = Some(r);
-            }
+            all
         });
-        // A chunk is missing only after another failed: that error is returned first.
-        let mut out = Vec::with_capacity(chunks.len());
-        let mut missing = false;
-        for r in results {
-            match r {
-                Some(Ok(v)) => out.push(v),
-                Some(Err(e)) => return Err(e),
-                None => missing = true,
-            }
-        }
-        if missing {
+        all.sort_unstable_by_key(|(c, _)| *c);
+        // Chunks are missing only after one failed, and its error comes first.
+        let out = all
+            .into_iter()
+            .map(|(_, r)| r)
+            .collect::<Result<Vec<T>, EncodeError>>()?;
+        if out.len() != chunks.len() {
             return Err(EncodeError::Output(
                 "a chunk of phrases was not encoded".into(),
             ));

@@ -1,6 +1,6 @@
 //! Storing, reading, listing and deleting places.
 
-use std::sync::Arc;
+use std::sync::{Arc, RwLockReadGuard};
 use std::time::Instant;
 
 use super::Service;
@@ -11,6 +11,7 @@ use super::frames::FrameTimings;
 use crate::geo::Location;
 use crate::graph::SceneGraph;
 use crate::graph::stats::stats;
+use crate::search::Engine;
 use crate::search::{IndexedPlace, PlaceMeta};
 use crate::store::{NewFrame, NewPlace, PlaceFilter, StoredPlace, UpsertOutcome};
 
@@ -232,23 +233,23 @@ impl Service {
         Ok(out)
     }
 
-    /// Brings the index's derived weights (IDF, term maxima, sketch) up to date after writes,
-    /// if they are stale; timed in `t2g_index_refresh_seconds`. Holds the index's write lock
-    /// meanwhile. Imports refresh with each batch ([`Service::index_places`]), so queries
-    /// find the index stale only after single writes.
-    pub fn refresh_index(&self) -> Result<(), ServiceError> {
+    /// The index, read-locked, with its derived weights (IDF, term maxima, sketch) up to date:
+    /// if writes left them stale, they are refreshed under the write lock first (timed in
+    /// `t2g_index_refresh_seconds`). The check is made under the read lock that is returned,
+    /// so a write landing between the refresh and the read is caught and refreshed too.
+    /// Imports refresh with each batch ([`Service::index_places`]), so queries find the index
+    /// stale only after single writes.
+    pub fn fresh_index(&self) -> Result<RwLockReadGuard<'_, Engine>, ServiceError> {
         let loaded = self.loaded()?;
         let poisoned = || ServiceError::Internal("index lock poisoned".into());
-        if !loaded
-            .engine
-            .read()
-            .map_err(|_| poisoned())?
-            .needs_refresh()
-        {
-            return Ok(());
+        loop {
+            let engine = loaded.engine.read().map_err(|_| poisoned())?;
+            if !engine.needs_refresh() {
+                return Ok(engine);
+            }
+            drop(engine);
+            timed_refresh(&mut *loaded.engine.write().map_err(|_| poisoned())?);
         }
-        timed_refresh(&mut *loaded.engine.write().map_err(|_| poisoned())?);
-        Ok(())
     }
 
     fn indexed(&self, id: i64) -> bool {
@@ -346,9 +347,9 @@ pub fn place_out(p: StoredPlace) -> Result<PlaceOut, ServiceError> {
     })
 }
 
-/// [`Engine::refresh`](crate::search::Engine::refresh) if the index is stale, timed in
+/// [`Engine::refresh`] if the index is stale, timed in
 /// `t2g_index_refresh_seconds`.
-pub(super) fn timed_refresh(engine: &mut crate::search::Engine) {
+pub(super) fn timed_refresh(engine: &mut Engine) {
     if engine.needs_refresh() {
         let started = Instant::now();
         engine.refresh();

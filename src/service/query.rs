@@ -233,18 +233,7 @@ impl Service {
         let started = Instant::now();
         let query = EngineQuery::new(graph, embedding, alpha, self.config.kernel.labelled)
             .with_views(views);
-        // A write may land between the refresh and the read lock: the index is checked again
-        // under the lock, and refreshed again if a write got in.
-        let engine = loop {
-            self.refresh_index()?;
-            let engine = loaded
-                .engine
-                .read()
-                .map_err(|_| ServiceError::Internal("index lock poisoned".into()))?;
-            if !engine.needs_refresh() {
-                break engine;
-            }
-        };
+        let engine = self.fresh_index()?;
         // The confidence reads the first `confidence::TOP` candidates and the learned
         // ranking's second stage re-scores its `refine_depth`, whatever k asks for.
         let mut depth = k;
