@@ -95,43 +95,56 @@ fn load(with_train: bool) -> Option<Data> {
 /// `n` places: copies of the database places (with their views), each with embedding
 /// noise, one object dropped from the place graph (with its relations) and a location moved
 /// by up to ~50 m.
-fn synthetic(data: &Data, n: usize, seed: u64) -> Vec<IndexedPlace> {
+/// Made lazily: the engine takes each place as it is made (at 1M places the places' term
+/// strings alone would not fit in memory).
+fn synthetic(data: &Data, n: usize, seed: u64) -> impl Iterator<Item = IndexedPlace> + '_ {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    (0..n)
-        .map(|i| {
-            let src = i % data.db_graphs.len();
-            let mut graph = data.db_graphs[src].clone();
-            let mut embedding = data.db_embeddings[src].clone();
-            if i >= data.db_graphs.len() {
-                if graph.nodes.len() > 2 {
-                    let drop = rng.random_range(0..graph.nodes.len());
-                    let id = graph.nodes.remove(drop).id;
-                    graph.edges.retain(|e| e.source != id && e.target != id);
-                }
-                for x in &mut embedding {
-                    *x += rng.random_range(-0.01f32..0.01);
-                }
-                let norm = embedding.iter().map(|x| x * x).sum::<f32>().sqrt();
-                embedding.iter_mut().for_each(|x| *x /= norm);
+    (0..n).map(move |i| {
+        let src = i % data.db_graphs.len();
+        let mut graph = data.db_graphs[src].clone();
+        let mut embedding = data.db_embeddings[src].clone();
+        if i >= data.db_graphs.len() {
+            if graph.nodes.len() > 2 {
+                let drop = rng.random_range(0..graph.nodes.len());
+                let id = graph.nodes.remove(drop).id;
+                graph.edges.retain(|e| e.source != id && e.target != id);
             }
-            let base = data.db_locations[src];
-            IndexedPlace::new(
-                PlaceMeta {
-                    id: i as i64,
-                    key: format!("synthetic-{i}"),
-                    traversal: "synthetic".into(),
-                    location: Location {
-                        lat: base.lat + rng.random_range(-4e-4..4e-4),
-                        lon: base.lon + rng.random_range(-4e-4..4e-4),
-                    },
+            for x in &mut embedding {
+                *x += rng.random_range(-0.01f32..0.01);
+            }
+            let norm = embedding.iter().map(|x| x * x).sum::<f32>().sqrt();
+            embedding.iter_mut().for_each(|x| *x /= norm);
+        }
+        let base = data.db_locations[src];
+        IndexedPlace::new(
+            PlaceMeta {
+                id: i as i64,
+                key: format!("synthetic-{i}"),
+                traversal: "synthetic".into(),
+                location: Location {
+                    lat: base.lat + rng.random_range(-4e-4..4e-4),
+                    lon: base.lon + rng.random_range(-4e-4..4e-4),
                 },
-                &graph,
-                embedding,
-                true,
-            )
-            .with_views(&data.db_views[src])
-        })
-        .collect()
+            },
+            &graph,
+            embedding,
+            true,
+        )
+        .with_views(&data.db_views[src])
+    })
+}
+
+/// The process's resident set size (`VmRSS` of /proc/self/status), in bytes.
+fn rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Whether the environment variable `name` is unset or not "0".
+fn enabled(name: &str) -> bool {
+    std::env::var(name).map_or(true, |v| v != "0")
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -170,16 +183,25 @@ fn bench(c: &mut Criterion) {
     // The shipped configuration, with T2G_SEARCH__* overrides (e.g. T2G_SEARCH__CANDIDATES=20).
     let config = Config::load(None).expect("configuration").search;
     for &n in &sizes {
-        let places = match n {
-            0 => data.train.take().expect("train places"),
-            n => synthetic(&data, n, 1),
+        // The RSS growth from here to the built engine (the generated places are consumed by
+        // the build): what the index costs the process, allocator slack included.
+        let rss_before = rss_bytes();
+        let places: Box<dyn Iterator<Item = IndexedPlace> + '_> = match n {
+            0 => Box::new(data.train.take().expect("train places").into_iter()),
+            n => Box::new(synthetic(&data, n, 1)),
         };
-        let n = places.len();
-        let ids: Vec<i64> = places.iter().map(|p| p.meta.id).collect();
-        // The engine's build alone (the service's start-up after reading SQLite).
+        // The engine's build, each place's terms made as it takes them: the service's
+        // start-up after reading SQLite (which builds its places as lazily).
         let started = std::time::Instant::now();
         let mut engine = Engine::build(config.clone(), 1024, true, places).expect("engine");
         let build_s = started.elapsed().as_secs_f64();
+        let n = engine.len();
+        // Both kinds number their places 0..n.
+        let ids: Vec<i64> = (0..n as i64).collect();
+        let rss_per_place = match (rss_before, rss_bytes()) {
+            (Some(a), Some(b)) => format!("{}", b.saturating_sub(a) / n.max(1) as u64),
+            _ => "unknown".to_owned(),
+        };
         let f = SearchFilter::default();
         let mut identical = 0;
         let mut scored = Vec::new();
@@ -210,8 +232,18 @@ fn bench(c: &mut Criterion) {
             }
         }
         let stats = engine.stats();
+        let parts: Vec<String> = engine
+            .memory()
+            .iter()
+            .map(|(name, b)| format!("{name} {b}"))
+            .collect();
         eprintln!(
-            "search bench: {n} places, build {build_s:.1} s, {} B/place; fast vs exact top-10 \
+            "search bench: {n} places, B/place by part: {}",
+            parts.join(", ")
+        );
+        eprintln!(
+            "search bench: {n} places, build {build_s:.1} s, {} B/place counted, RSS growth \
+             {rss_per_place} B/place; fast vs exact top-10 \
              identical for {identical}/{} queries ({:.1}%); median places scored in fast mode \
              {:.0} (groups bounded {:.0} and opened {:.0} of {groups}, term maxima summed {:.0}); \
              single-pass medians \
@@ -228,10 +260,13 @@ fn bench(c: &mut Criterion) {
         );
         let mut group = c.benchmark_group(format!("search-{n}"));
         group.sample_size(30);
-        for (name, mode) in [
+        // T2G_BENCH_EXACT=0 leaves out criterion's exact top-20 (seconds per query at 1M).
+        let modes = [
             ("fast top-20", SearchMode::Fast),
             ("exact top-20", SearchMode::Exact),
-        ] {
+        ];
+        let modes = &modes[..if enabled("T2G_BENCH_EXACT") { 2 } else { 1 }];
+        for &(name, mode) in modes {
             group.bench_with_input(BenchmarkId::new(name, n), &mode, |b, &mode| {
                 let mut i = 0;
                 b.iter(|| {
@@ -245,6 +280,10 @@ fn bench(c: &mut Criterion) {
             });
         }
         group.finish();
+        // T2G_BENCH_COMPACTION=0 leaves out the compaction (three rebuilds: long at 1M).
+        if !enabled("T2G_BENCH_COMPACTION") {
+            continue;
+        }
 
         // Compaction after deleting a quarter of the places. The service builds the copy
         // from a read hold (queries go on) and swaps it in; compacting in place held the

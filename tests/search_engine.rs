@@ -28,6 +28,12 @@ fn unit(rng: &mut ChaCha8Rng) -> Vec<f32> {
     v.into_iter().map(|x| x / n).collect()
 }
 
+/// An embedding as the engine stores it: rounded to half precision (`src/search/dense.rs`),
+/// so the brute-force scores read the same values the engine does.
+fn stored(e: &[f32]) -> Vec<f32> {
+    e.iter().map(|&x| half::f16::from_f32(x).to_f32()).collect()
+}
+
 fn graph(rng: &mut ChaCha8Rng) -> SceneGraph {
     let n = rng.random_range(2..7);
     let nodes: Vec<Node> = (0..n)
@@ -110,7 +116,7 @@ fn brute_force(w: &World, q: &SceneGraph, qe: &[f32], alpha: f64, lambda: f64) -
         .map(|i| {
             let cos: f64 = qe
                 .iter()
-                .zip(&w.embeddings[i])
+                .zip(&stored(&w.embeddings[i]))
                 .map(|(a, b)| f64::from(*a) * f64::from(*b))
                 .sum();
             let lex = cosine(&qv, &rows[i]);
@@ -739,7 +745,7 @@ fn learned_ranking_scores_candidates_by_named_parts() {
             assert!((value("words").unwrap() - brute_words).abs() < 1e-9);
             let cos: f64 = qe
                 .iter()
-                .zip(&w.embeddings[slot])
+                .zip(&stored(&w.embeddings[slot]))
                 .map(|(a, b)| f64::from(*a) * f64::from(*b))
                 .sum();
             assert!((value("semantic").unwrap() - cos.clamp(0.0, 1.0)).abs() < 1e-6);

@@ -170,8 +170,7 @@ pub fn build_engine(
                 labelled,
             )
             .with_views(frames)
-        })
-        .collect();
+        });
     Ok(Engine::build(config.search.clone(), dim, labelled, places)?)
 }
 

@@ -1,6 +1,15 @@
 //! The learned embeddings of all places: a contiguous matrix for exact scoring and an HNSW
 //! graph (`hnsw_rs`) for fast candidates.
+//!
+//! The matrix holds IEEE half precision (`half::f16`): at 1024 dimensions the row is 2 KB
+//! instead of 4 KB, the largest single share of a place's memory (issue #16's 5 KB per place
+//! at 1M). A row is widened to f32 (exactly: every f16 is an f32) before any product, so
+//! every score, bound and explanation reads the same stored values, and the products keep
+//! the bits of [`dot`] on any CPU. Rounding to f16 moves a unit vector's cosines by ~1e-4
+//! (relative error 2^-11 per coordinate); SQLite keeps the f32 embedding.
 
+use half::f16;
+use half::slice::HalfFloatSliceExt;
 use hnsw_rs::prelude::{Distance, Hnsw};
 use serde::{Deserialize, Serialize};
 
@@ -232,11 +241,15 @@ fn dot_wide_lanes(a: &[f32], b: &[f32]) -> f64 {
     lanes::<f64, 16>(a, b)
 }
 
+/// Rows up to this dimension are widened on the stack (the shipped GAT's is 1024).
+const STACK_ROW: usize = 1024;
+
 /// Embeddings by slot, plus the HNSW graph over them when fast mode takes HNSW candidates.
 pub struct DenseIndex {
     dim: usize,
     config: HnswConfig,
-    matrix: Vec<f32>,
+    /// Row-major, `dim` half-precision values per slot.
+    matrix: Vec<f16>,
     hnsw: Option<Hnsw<'static, f32, UnitDot>>,
     slots: usize,
 }
@@ -267,6 +280,11 @@ impl DenseIndex {
         self.dim
     }
 
+    /// Whether an HNSW graph is kept over the slots.
+    pub fn has_graph(&self) -> bool {
+        self.hnsw.is_some()
+    }
+
     /// Slots pushed so far.
     pub fn len(&self) -> usize {
         self.slots
@@ -279,7 +297,7 @@ impl DenseIndex {
     /// Appends the embedding of the next slot (the caller checks the dimension).
     pub fn push(&mut self, embedding: &[f32]) -> usize {
         let slot = self.slots;
-        self.matrix.extend_from_slice(embedding);
+        self.append(embedding);
         if let Some(hnsw) = &self.hnsw {
             hnsw.insert_slice((embedding, slot));
         }
@@ -291,7 +309,7 @@ impl DenseIndex {
     pub fn extend(&mut self, embeddings: &[Vec<f32>]) {
         let first = self.slots;
         for e in embeddings {
-            self.matrix.extend_from_slice(e);
+            self.append(e);
         }
         if let Some(hnsw) = &self.hnsw {
             let items: Vec<(&[f32], usize)> = embeddings
@@ -304,12 +322,42 @@ impl DenseIndex {
         self.slots += embeddings.len();
     }
 
-    pub fn embedding(&self, slot: usize) -> &[f32] {
+    /// Rounds `embedding` to half precision onto the end of the matrix.
+    fn append(&mut self, embedding: &[f32]) {
+        let start = self.matrix.len();
+        self.matrix.resize(start + embedding.len(), f16::ZERO);
+        self.matrix[start..].convert_from_f32_slice(embedding);
+    }
+
+    fn row(&self, slot: usize) -> &[f16] {
         &self.matrix[slot * self.dim..(slot + 1) * self.dim]
     }
 
+    /// The slot's stored embedding, widened to f32 (a copy).
+    pub fn embedding(&self, slot: usize) -> Vec<f32> {
+        self.row(slot).to_f32_vec()
+    }
+
+    /// `f` over the slot's widened embedding, on the stack for rows up to [`STACK_ROW`].
+    fn with_row<R>(&self, slot: usize, f: impl FnOnce(&[f32]) -> R) -> R {
+        let row = self.row(slot);
+        if row.len() <= STACK_ROW {
+            let mut buf = [0f32; STACK_ROW];
+            let wide = &mut buf[..row.len()];
+            row.convert_to_f32_slice(wide);
+            f(wide)
+        } else {
+            f(&row.to_f32_vec())
+        }
+    }
+
+    /// [`dot`] of `query` with the slot's stored embedding.
+    pub fn dot(&self, query: &[f32], slot: usize) -> f32 {
+        self.with_row(slot, |p| dot(query, p))
+    }
+
     pub fn cosine(&self, query: &[f32], slot: usize) -> f64 {
-        f64::from(dot(query, self.embedding(slot)))
+        f64::from(self.dot(query, slot))
     }
 
     /// Up to `limit` nearest slots with their cosine (approximate; none without a graph).
@@ -325,12 +373,13 @@ impl DenseIndex {
             .collect()
     }
 
-    /// Heap bytes per slot: our matrix row, plus hnsw_rs's own copy and neighbour lists.
+    /// Heap bytes per slot: our half-precision matrix row, plus hnsw_rs's own f32 copy and
+    /// neighbour lists.
     pub fn bytes_per_slot(&self) -> usize {
-        let vector = self.dim * 4;
+        let row = self.dim * size_of::<f16>();
         match self.hnsw {
-            Some(_) => 2 * vector + self.config.max_connections * 2 * 16,
-            None => vector,
+            Some(_) => row + self.dim * 4 + self.config.max_connections * 2 * 16,
+            None => row,
         }
     }
 }
@@ -388,6 +437,31 @@ mod tests {
             let got = dot_wide(&a, &b);
             assert!((got - wide).abs() < 1e-12 * (1.0 + wide.abs()), "{n}");
             assert_eq!(got.to_bits(), dot_wide_lanes(&a, &b).to_bits(), "{n}");
+        }
+    }
+
+    #[test]
+    fn rows_are_stored_in_half_precision_and_scored_from_the_stored_values() {
+        for dim in [3usize, 384, 1024, 1500] {
+            let mut dense = DenseIndex::new(dim, HnswConfig::default(), 2, false);
+            let e: Vec<f32> = (0..dim).map(|i| (i as f32 * 0.731).sin() * 0.05).collect();
+            let slot = dense.push(&e);
+            let stored = dense.embedding(slot);
+            // Each value is the nearest f16 (round to nearest even), widened exactly.
+            for (x, y) in e.iter().zip(&stored) {
+                assert_eq!(y.to_bits(), f16::from_f32(*x).to_f32().to_bits());
+                assert!(
+                    (x - y).abs() <= x.abs() * 2f32.powi(-11) + 1e-7,
+                    "{x} vs {y}"
+                );
+            }
+            // Rounding twice changes nothing (compaction re-pushes stored rows).
+            let again = dense.push(&stored);
+            assert_eq!(dense.embedding(again), stored);
+            let q: Vec<f32> = (0..dim).map(|i| (i as f32 * 0.37).cos()).collect();
+            assert_eq!(dense.dot(&q, slot).to_bits(), dot(&q, &stored).to_bits());
+            assert_eq!(dense.cosine(&q, slot), f64::from(dot(&q, &stored)));
+            assert_eq!(dense.bytes_per_slot(), 2 * dim);
         }
     }
 

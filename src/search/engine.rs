@@ -274,15 +274,21 @@ impl Engine {
         }
     }
 
-    /// Builds an engine over `places` at once (HNSW inserted in parallel).
+    /// Builds an engine over `places` at once (HNSW inserted in parallel). Each place is
+    /// indexed as it comes and then dropped: a lazily made sequence (the start-up's, the
+    /// bench's) never holds every place's term strings at once, which at 1M places would be
+    /// tens of GB. Only with an HNSW graph over the places are the embeddings held back, to
+    /// insert them in parallel.
     pub fn build(
         config: SearchConfig,
         dim: usize,
         labelled: bool,
-        places: Vec<IndexedPlace>,
+        places: impl IntoIterator<Item = IndexedPlace>,
     ) -> Result<Self, EngineError> {
-        let mut engine = Self::with_capacity(config, dim, labelled, places.len());
-        let mut embeddings = Vec::with_capacity(places.len());
+        let places = places.into_iter();
+        let mut engine = Self::with_capacity(config, dim, labelled, places.size_hint().0);
+        let held = engine.dense.has_graph();
+        let mut embeddings = Vec::new();
         for p in places {
             engine.check_embedding(&p.embedding)?;
             let slot = engine.metas.len();
@@ -297,7 +303,11 @@ impl Engine {
             engine.metas.push(p.meta);
             engine.live.push(true);
             engine.sp.push(p.sp);
-            embeddings.push(p.embedding);
+            if held {
+                embeddings.push(p.embedding);
+            } else {
+                engine.dense.push(&p.embedding);
+            }
         }
         engine.dense.extend(&embeddings);
         engine.sketch = Sketch::fit(&engine.dense, sketch::RANK);
@@ -332,6 +342,18 @@ impl Engine {
     }
 
     pub fn stats(&self) -> EngineStats {
+        EngineStats {
+            places: self.len(),
+            tombstones: self.tombstones,
+            dim: self.dim(),
+            groups: self.groups.len(),
+            bytes_per_place: self.memory().iter().map(|&(_, b)| b).sum(),
+        }
+    }
+
+    /// Approximate heap bytes per live place, by part (what [`EngineStats::bytes_per_place`]
+    /// adds up): where the memory goes, for the scale bench.
+    pub fn memory(&self) -> Vec<(&'static str, usize)> {
         let live = self.len().max(1);
         let sp: usize = self.sp.iter().map(|m| m.len() * 20 + 64).sum();
         let meta: usize = self
@@ -339,24 +361,23 @@ impl Engine {
             .iter()
             .map(|m| m.key.len() + m.traversal.len() + 80)
             .sum();
-        EngineStats {
-            places: self.len(),
-            tombstones: self.tombstones,
-            dim: self.dim(),
-            groups: self.groups.len(),
-            bytes_per_place: self.dense.bytes_per_slot()
-                + (sp
-                    + meta
-                    + self.lexical.bytes()
-                    + self.views.bytes()
-                    + self.rerank.bytes()
-                    + self.grid.bytes()
-                    + self.structural.bytes()
-                    + self.groups.bytes()
-                    + self.sketch.bytes()
-                    + self.maxima.bytes())
-                    / live,
-        }
+        let mut parts = vec![("embedding", self.dense.bytes_per_slot() * self.dense.len())];
+        parts.extend([
+            ("sp maps", sp),
+            ("meta", meta),
+            ("lexical", self.lexical.bytes()),
+            ("views", self.views.bytes()),
+            ("re-ranker terms", self.rerank.bytes()),
+            ("grid", self.grid.bytes()),
+            ("sp postings", self.structural.bytes()),
+            ("groups", self.groups.bytes()),
+            ("sketch", self.sketch.bytes()),
+            ("term maxima", self.maxima.bytes()),
+        ]);
+        parts
+            .into_iter()
+            .map(|(name, b)| (name, b / live))
+            .collect()
     }
 
     fn check_embedding(&self, e: &[f32]) -> Result<(), EngineError> {
@@ -380,7 +401,8 @@ impl Engine {
             self.tombstone(old);
         }
         let slot = self.dense.push(&place.embedding);
-        self.sketch.push(&place.embedding);
+        // The stored (half-precision) values: the sketch bounds the cosines scored from them.
+        self.sketch.push(&self.dense.embedding(slot));
         self.groups.assign(slot, &self.dense);
         self.maxima_stale = true;
         self.lexical.insert(slot, &place.terms);
@@ -451,10 +473,7 @@ impl Engine {
             keep.len(),
             self.config.candidates > 0,
         );
-        let embeddings: Vec<Vec<f32>> = keep
-            .iter()
-            .map(|&s| self.dense.embedding(s).to_vec())
-            .collect();
+        let embeddings: Vec<Vec<f32>> = keep.iter().map(|&s| self.dense.embedding(s)).collect();
         dense.extend(&embeddings);
         let sketch = Sketch::fit(&dense, sketch::RANK);
         let mut groups = Groups::new(self.dim(), &self.config.hnsw);
@@ -511,12 +530,14 @@ impl Engine {
         self.views.refresh();
         self.rerank.refresh();
         self.maxima = Maxima {
-            place: TermMaxima::build(self.lexical.postings(), &self.groups),
+            place: TermMaxima::from_rows(self.lexical.term_ids(), &self.groups, |s| {
+                self.lexical.weights(s)
+            }),
             views: self
                 .views
                 .indexes()
                 .iter()
-                .map(|ix| TermMaxima::build(ix.postings(), &self.groups))
+                .map(|ix| TermMaxima::from_rows(ix.term_ids(), &self.groups, |s| ix.weights(s)))
                 .collect(),
             structural: TermMaxima::build(self.structural.postings(), &self.groups),
         };

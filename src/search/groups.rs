@@ -23,7 +23,7 @@
 
 use hnsw_rs::prelude::Hnsw;
 
-use super::dense::{DenseIndex, HnswConfig, UnitDot, dot, new_hnsw};
+use super::dense::{DenseIndex, HnswConfig, UnitDot, new_hnsw};
 
 /// Most members a group takes; further near duplicates lead a group of their own.
 const MAX_SIZE: usize = 256;
@@ -108,12 +108,12 @@ impl Groups {
         }
         let nearest = self
             .leaders
-            .search(embedding, 1, LEADER_EF)
+            .search(&embedding, 1, LEADER_EF)
             .first()
             .map(|n| n.d_id)
             .filter(|&g| g < self.members.len());
         if let Some(g) = nearest {
-            let cos = dot(embedding, dense.embedding(self.leader(g)));
+            let cos = dense.dot(&embedding, self.leader(g));
             if cos >= MIN_COSINE && self.members[g].len() < MAX_SIZE {
                 self.of[slot] = g as u32;
                 self.members[g].push(slot as u32);
@@ -126,7 +126,7 @@ impl Groups {
         self.members.push(vec![slot as u32]);
         self.leader_slots.push(slot as u32);
         self.spread.push(ANGLE_SLACK);
-        self.leaders.insert_slice((embedding, g));
+        self.leaders.insert_slice((&embedding, g));
     }
 
     /// The slot whose embedding is the group's direction.
@@ -192,6 +192,43 @@ impl TermMaxima {
         Self(lists)
     }
 
+    /// From per-slot rows (`(term, weight)` per slot, each term once, weights ≥ 0) over
+    /// `terms` term ids: the same maxima as [`Self::build`] on the inverted rows, without
+    /// keeping them inverted (a lexical index's postings cost 16 bytes per term and place).
+    pub fn from_rows<'r, W: Copy + Into<f64> + 'r>(
+        terms: usize,
+        groups: &Groups,
+        row: impl Fn(usize) -> &'r [(u32, W)],
+    ) -> Self {
+        let mut lists: Vec<Vec<(u32, f32)>> = vec![Vec::new(); terms];
+        // Per term, the group it last saw, and where that group's entry is in its list.
+        let mut stamp = vec![NONE; terms];
+        let mut at = vec![0u32; terms];
+        for g in 0..groups.len() {
+            for &slot in groups.members(g) {
+                for &(term, w) in row(slot as usize) {
+                    let t = term as usize;
+                    let Some(list) = lists.get_mut(t) else {
+                        continue;
+                    };
+                    let w = round_up(w.into());
+                    if stamp[t] == g as u32 {
+                        let entry = &mut list[at[t] as usize].1;
+                        *entry = entry.max(w);
+                    } else {
+                        stamp[t] = g as u32;
+                        at[t] = list.len() as u32;
+                        list.push((g as u32, w));
+                    }
+                }
+            }
+        }
+        for list in &mut lists {
+            list.shrink_to_fit();
+        }
+        Self(lists)
+    }
+
     /// Adds `weight` times the term's maxima to `bounds` (one entry per group); returns how
     /// many groups the term reaches.
     pub fn add(&self, term: usize, weight: f64, bounds: &mut [f64]) -> usize {
@@ -216,6 +253,7 @@ fn round_up(x: f64) -> f32 {
 
 #[cfg(test)]
 mod tests {
+    use super::super::dense::dot;
     use super::*;
 
     fn unit(v: &[f32]) -> Vec<f32> {
@@ -225,7 +263,7 @@ mod tests {
 
     /// The bound for `q` from its real cosine with the group's leader.
     fn bound(groups: &Groups, dense: &DenseIndex, g: usize, q: &[f32]) -> f64 {
-        groups.cosine_bound(g, f64::from(dot(q, dense.embedding(groups.leader(g)))))
+        groups.cosine_bound(g, f64::from(dense.dot(q, groups.leader(g))))
     }
 
     fn index(vectors: &[Vec<f32>]) -> DenseIndex {
@@ -268,9 +306,10 @@ mod tests {
             [0.5, 0.5, 0.5, 0.5],
         ] {
             let q = unit(&q);
-            for (slot, v) in vectors.iter().enumerate() {
+            // The bound covers the stored (half-precision) embeddings.
+            for slot in 0..vectors.len() {
                 let g = groups.group_of(slot).expect("assigned");
-                let cos = f64::from(dot(&q, v));
+                let cos = f64::from(dense.dot(&q, slot));
                 assert!(bound(&groups, &dense, g, &q) >= cos - 1e-7, "{slot}");
             }
         }
@@ -296,9 +335,9 @@ mod tests {
         groups.assign(slot, &dense);
         assert_eq!(groups.len(), 3);
         let q = unit(&[0.9, 0.3, 0.0]);
-        for (slot, v) in vectors.iter().enumerate() {
+        for slot in 0..vectors.len() {
             let g = groups.group_of(slot).expect("assigned");
-            assert!(bound(&groups, &dense, g, &q) >= f64::from(dot(&q, v)) - 1e-7);
+            assert!(bound(&groups, &dense, g, &q) >= f64::from(dense.dot(&q, slot)) - 1e-7);
         }
     }
 
@@ -315,6 +354,18 @@ mod tests {
             vec![(0, 0.1)],
         ];
         let maxima = TermMaxima::build(&postings, &groups);
+        // The same maxima from the rows the postings invert (slot → (term, weight)).
+        let rows: Vec<Vec<(u32, f64)>> = vec![
+            vec![(0, 0.25), (2, 0.1)],
+            vec![(0, 0.5)],
+            vec![(0, 0.125), (1, 0.75)],
+        ];
+        let from_rows = TermMaxima::from_rows(3, &groups, |s| rows[s].as_slice());
+        for t in 0..3 {
+            let mut lists = [maxima.0[t].clone(), from_rows.0[t].clone()];
+            lists.iter_mut().for_each(|l| l.sort_by_key(|&(g, _)| g));
+            assert_eq!(lists[0], lists[1], "term {t}");
+        }
         let mut bounds = vec![0.0; groups.len()];
         assert_eq!(maxima.add(0, 2.0, &mut bounds), 2);
         assert_eq!(maxima.add(1, 1.0, &mut bounds), 1);

@@ -3,11 +3,13 @@
 //! The semantics are scikit-learn's `TfidfVectorizer` fitted on the places currently in the
 //! index (smooth idf, raw tf, L2-normalised rows; see [`crate::graph::tfidf`]), so a batch
 //! evaluation and the long-running service score the same database identically. Places come
-//! and go, which moves every idf: weights and postings are recomputed lazily by
+//! and go, which moves every idf: weights are recomputed lazily by
 //! [`LexicalIndex::refresh`] when the set of documents changed (O(total terms), tens of
 //! milliseconds at 100k places), never per insert.
 
 use std::collections::HashMap;
+
+use integer_encoding::VarInt;
 
 use crate::graph::SceneGraph;
 use crate::graph::tfidf::{TfidfOptions, analyze};
@@ -69,9 +71,84 @@ impl LexicalQuery {
 
 #[derive(Debug, Clone, Default)]
 struct Doc {
-    /// `(term id, count)`, sorted by term id; empty for a removed document.
-    counts: Vec<(u32, u32)>,
+    /// `(term id, count)`, sorted by term id, packed (see [`Doc::counts`]); empty for a
+    /// removed document.
+    packed: Box<[u8]>,
     live: bool,
+}
+
+impl Doc {
+    /// `counts` sorted by term id, each pair stored as two LEB128 varints: the id's gap to
+    /// the previous id, then the count. A pair takes ~3 bytes instead of 8; a place has
+    /// ~700 distinct character n-grams in the re-ranker's indexes, which made these counts
+    /// the largest part of its memory.
+    fn new(counts: &[(u32, u32)]) -> Self {
+        let mut packed = Vec::with_capacity(counts.len() * 3);
+        let mut buf = [0u8; 5];
+        let mut previous = 0;
+        for &(id, count) in counts {
+            for value in [id - previous, count] {
+                let n = value.encode_var(&mut buf);
+                packed.extend_from_slice(&buf[..n]);
+            }
+            previous = id;
+        }
+        Self {
+            packed: packed.into_boxed_slice(),
+            live: true,
+        }
+    }
+
+    /// The `(term id, count)` pairs in term-id order.
+    fn counts(&self) -> PackedCounts<'_> {
+        PackedCounts {
+            rest: &self.packed,
+            id: 0,
+        }
+    }
+}
+
+/// Iterator over a [`Doc`]'s packed counts.
+struct PackedCounts<'a> {
+    rest: &'a [u8],
+    id: u32,
+}
+
+impl PackedCounts<'_> {
+    /// The next varint. Counts take one byte and gaps one or two (below 16384): those are
+    /// decoded inline, the rest by the crate's general loop. The re-ranker scores 100
+    /// candidates' ~1000 pairs per query, and the general loop for every value cost it
+    /// ~0.7 ms.
+    #[inline(always)]
+    fn next_value(&mut self) -> Option<u32> {
+        match *self.rest {
+            [b0, ..] if b0 < 0x80 => {
+                self.rest = &self.rest[1..];
+                Some(u32::from(b0))
+            }
+            [b0, b1, ..] if b1 < 0x80 => {
+                self.rest = &self.rest[2..];
+                Some(u32::from(b0 & 0x7f) | (u32::from(b1) << 7))
+            }
+            _ => {
+                let (value, n) = u32::decode_var(self.rest)?;
+                self.rest = self.rest.get(n..)?;
+                Some(value)
+            }
+        }
+    }
+}
+
+impl Iterator for PackedCounts<'_> {
+    type Item = (u32, u32);
+
+    #[inline]
+    fn next(&mut self) -> Option<(u32, u32)> {
+        let gap = self.next_value()?;
+        let count = self.next_value()?;
+        self.id += gap;
+        Some((self.id, count))
+    }
 }
 
 /// Inverted TF-IDF index keyed by document slot (the engine's dense place numbering).
@@ -85,9 +162,7 @@ pub struct LexicalIndex {
     /// Per slot: `(term id, weight)` sorted by term id, valid when `!dirty`.
     weights: Vec<Vec<(u32, f64)>>,
     idf: Vec<f64>,
-    /// Per term: `(slot, weight)` in slot order, valid when `!dirty`.
-    postings: Vec<Vec<(u32, f64)>>,
-    /// Counts only: no weights or postings kept, a document's weights are computed from its
+    /// Counts only: no weights kept, a document's weights are computed from its
     /// counts when it is scored (for evidence scored on a few candidates per query, such as
     /// character n-grams, whose full weights would cost ~25 bytes per term and place).
     lean: bool,
@@ -105,7 +180,7 @@ impl LexicalIndex {
     }
 
     /// An index that keeps counts only (see the `lean` field): [`Self::score`] works, and
-    /// [`Self::postings`] is empty.
+    /// [`Self::weights`] is empty.
     pub fn lean(options: TfidfOptions) -> Self {
         Self {
             options,
@@ -138,10 +213,7 @@ impl LexicalIndex {
             .collect();
         ids.sort_unstable();
         self.live_docs += 1;
-        self.docs[slot] = Doc {
-            counts: ids,
-            live: true,
-        };
+        self.docs[slot] = Doc::new(&ids);
         self.dirty = true;
     }
 
@@ -153,7 +225,7 @@ impl LexicalIndex {
         if !doc.live {
             return;
         }
-        for &(id, _) in &doc.counts {
+        for (id, _) in doc.counts() {
             self.df[id as usize] -= 1;
         }
         *doc = Doc::default();
@@ -170,7 +242,7 @@ impl LexicalIndex {
         self.docs.get(slot).is_some_and(|d| d.live)
     }
 
-    /// Recomputes idf, document weights and postings if documents changed since last time.
+    /// Recomputes idf and document weights if documents changed since last time.
     pub fn refresh(&mut self) {
         if !self.dirty {
             return;
@@ -187,9 +259,8 @@ impl LexicalIndex {
                 .docs
                 .iter()
                 .map(|d| {
-                    d.counts
-                        .iter()
-                        .map(|&(id, c)| (tf(c, sublinear) * self.idf[id as usize]).powi(2))
+                    d.counts()
+                        .map(|(id, c)| (tf(c, sublinear) * self.idf[id as usize]).powi(2))
                         .sum::<f64>()
                         .sqrt()
                 })
@@ -197,15 +268,11 @@ impl LexicalIndex {
             self.dirty = false;
             return;
         }
-        self.postings = vec![Vec::new(); self.df.len()];
-        self.weights = Vec::with_capacity(self.docs.len());
-        for (slot, doc) in self.docs.iter().enumerate() {
-            let row = weigh(&doc.counts, &self.idf, self.options.sublinear_tf);
-            for &(id, w) in &row {
-                self.postings[id as usize].push((slot as u32, w));
-            }
-            self.weights.push(row);
-        }
+        self.weights = self
+            .docs
+            .iter()
+            .map(|doc| weigh(doc.counts(), &self.idf, self.options.sublinear_tf))
+            .collect();
         self.dirty = false;
     }
 
@@ -220,7 +287,7 @@ impl LexicalIndex {
             })
             .collect();
         ids.sort_unstable();
-        let entries = weigh(&ids, &self.idf, self.options.sublinear_tf);
+        let entries = weigh(ids.iter().copied(), &self.idf, self.options.sublinear_tf);
         let wide: Vec<(u64, f64)> = entries.iter().map(|&(id, w)| (u64::from(id), w)).collect();
         LexicalQuery {
             table: (!entries.is_empty()).then(|| WeightTable::new(&wide)),
@@ -257,7 +324,7 @@ impl LexicalIndex {
         }
         let sublinear = self.options.sublinear_tf;
         let mut sum = 0.0;
-        for &(id, count) in &doc.counts {
+        for (id, count) in doc.counts() {
             let q = table.get(u64::from(id));
             if q != 0.0 {
                 sum += q * tf(count, sublinear) * self.idf[id as usize];
@@ -266,10 +333,16 @@ impl LexicalIndex {
         sum / norm
     }
 
-    /// Per term id: `(slot, weight)` in slot order (fast mode's group maxima are built from
-    /// them). Call [`refresh`](Self::refresh) first.
-    pub fn postings(&self) -> &[Vec<(u32, f64)>] {
-        &self.postings
+    /// The document's `(term id, weight)` row, sorted by term id (fast mode's group maxima
+    /// are built from them); empty for a lean index or an unknown slot. Call
+    /// [`refresh`](Self::refresh) first.
+    pub fn weights(&self, slot: usize) -> &[(u32, f64)] {
+        self.weights.get(slot).map_or(&[], Vec::as_slice)
+    }
+
+    /// Term ids handed out so far (ids are `0..term_ids()`).
+    pub fn term_ids(&self) -> usize {
+        self.df.len()
     }
 
     /// A copy holding only the documents of `keep`, renumbered `0..keep.len()` in that order
@@ -287,7 +360,7 @@ impl LexicalIndex {
                 out.docs.push(Doc::default());
                 continue;
             };
-            for &(id, _) in &doc.counts {
+            for (id, _) in doc.counts() {
                 out.df[id as usize] += 1;
             }
             out.docs.push(doc.clone());
@@ -301,11 +374,10 @@ impl LexicalIndex {
 
     /// Approximate heap bytes held per live document (for capacity planning).
     pub fn bytes(&self) -> usize {
-        let docs: usize = self.docs.iter().map(|d| d.counts.len() * 8).sum();
+        let docs: usize = self.docs.iter().map(|d| d.packed.len() + 24).sum();
         let weights: usize = self.weights.iter().map(|w| w.len() * 16).sum();
-        let postings: usize = self.postings.iter().map(|p| p.len() * 16).sum();
         let terms: usize = self.terms.keys().map(|k| k.len() + 32).sum();
-        docs + weights + postings + terms + self.df.len() * 12 + self.norms.len() * 8
+        docs + weights + terms + self.df.len() * 12 + self.norms.len() * 8
     }
 }
 
@@ -324,10 +396,13 @@ fn tf(count: u32, sublinear: bool) -> f64 {
     }
 }
 
-fn weigh(counts: &[(u32, u32)], idf: &[f64], sublinear: bool) -> Vec<(u32, f64)> {
+fn weigh(
+    counts: impl Iterator<Item = (u32, u32)>,
+    idf: &[f64],
+    sublinear: bool,
+) -> Vec<(u32, f64)> {
     let mut row: Vec<(u32, f64)> = counts
-        .iter()
-        .map(|&(id, count)| (id, tf(count, sublinear) * idf[id as usize]))
+        .map(|(id, count)| (id, tf(count, sublinear) * idf[id as usize]))
         .collect();
     let norm = row.iter().map(|&(_, w)| w * w).sum::<f64>().sqrt();
     if norm > 0.0 {
@@ -353,6 +428,27 @@ mod tests {
     }
 
     #[test]
+    fn packed_counts_give_back_every_pair() {
+        let pairs = [
+            (0, 1),
+            (1, 127),
+            (2, 128),
+            (200, 3),
+            (16_583, 5),
+            (16_584, 6),
+            (70_000, 1),
+            (u32::MAX - 1, 300_000),
+            (u32::MAX, u32::MAX),
+        ];
+        for n in 0..=pairs.len() {
+            let doc = Doc::new(&pairs[..n]);
+            assert_eq!(doc.counts().collect::<Vec<_>>(), pairs[..n], "{n}");
+        }
+        // Small gaps and counts take a byte each.
+        assert_eq!(Doc::new(&[(5, 1), (9, 2), (100, 1)]).packed.len(), 6);
+    }
+
+    #[test]
     fn matches_batch_tfidf() {
         let docs = [
             "red brick church . gas station",
@@ -364,13 +460,10 @@ mod tests {
         for q in ["red church", "tree house station", "unknown words only"] {
             let qv = model.transform(q);
             let lq = ix.query(&TermCounts::from_text(q, &TfidfOptions::default()));
-            // The postings (which fast mode's group maxima come from) hold the same weights.
-            let mut all = vec![0.0; docs.len()];
-            for &(id, qw) in lq.entries() {
-                for &(slot, w) in &ix.postings()[id as usize] {
-                    all[slot as usize] += qw * w;
-                }
-            }
+            // The rows (which fast mode's group maxima come from) hold the same weights.
+            let all: Vec<f64> = (0..docs.len())
+                .map(|slot| crate::graph::tfidf::sparse_dot(lq.entries(), ix.weights(slot)))
+                .collect();
             for (slot, row) in rows.iter().enumerate() {
                 let expected = cosine(&qv, row);
                 assert!((ix.score(&lq, slot) - expected).abs() < 1e-12, "{q} {slot}");
@@ -400,7 +493,7 @@ mod tests {
             full.remove(1);
             full.refresh();
             lean.refresh();
-            assert!(lean.postings().is_empty());
+            assert!((0..docs.len()).all(|slot| lean.weights(slot).is_empty()));
             for q in ["red church", "tree house station", "gas stations"] {
                 let counts = TermCounts::from_text(q, &options);
                 let (fq, lq) = (full.query(&counts), lean.query(&counts));

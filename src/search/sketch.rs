@@ -81,7 +81,7 @@ impl Sketch {
             fitted_on: slots,
         };
         for slot in 0..slots {
-            sketch.push(dense.embedding(slot));
+            sketch.push(&dense.embedding(slot));
         }
         sketch
     }
@@ -255,7 +255,7 @@ mod tests {
         for q in embeddings(40, 2) {
             let sq = sketch.query(&q);
             for slot in 0..places.len() {
-                let cos = f64::from(dot(&q, dense.embedding(slot)));
+                let cos = f64::from(dot(&q, &dense.embedding(slot)));
                 let bound = sketch.cosine_bound(&sq, slot);
                 assert!(bound >= cos, "slot {slot}: bound {bound} < cosine {cos}");
                 slack = slack.max(bound - cos);
@@ -275,13 +275,13 @@ mod tests {
             .map(|i| unit((0..48).map(|d| if d == i { 1.0 } else { 0.01 }).collect()))
             .collect();
         for e in &odd {
-            dense.push(e);
-            sketch.push(e);
+            let slot = dense.push(e);
+            sketch.push(&dense.embedding(slot));
         }
         for q in odd.iter().chain(&first[..10]) {
             let sq = sketch.query(q);
             for slot in 0..dense.len() {
-                let cos = f64::from(dot(q, dense.embedding(slot)));
+                let cos = f64::from(dot(q, &dense.embedding(slot)));
                 assert!(sketch.cosine_bound(&sq, slot) >= cos, "slot {slot}");
             }
         }

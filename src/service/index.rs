@@ -63,7 +63,10 @@ pub async fn rebuild(service: &Arc<Service>, models: &Models) -> anyhow::Result<
         .filter_map(|v| Some((v.place_id, v.frames?)))
         .collect();
     let labelled = service.config.kernel.labelled;
-    let mut places = Vec::with_capacity(rows.len());
+    // What the engine is built from; each place's term counts are made only as the engine
+    // takes it (see `Engine::build`).
+    let mut places: Vec<(PlaceMeta, SceneGraph, Vec<SceneGraph>, Vec<f32>)> =
+        Vec::with_capacity(rows.len());
     let mut missing: Vec<(PlaceMeta, SceneGraph, Vec<SceneGraph>)> = Vec::new();
     let mut skipped = 0usize;
     for row in rows {
@@ -74,9 +77,7 @@ pub async fn rebuild(service: &Arc<Service>, models: &Models) -> anyhow::Result<
         };
         let frames = views.remove(&row.id).unwrap_or_default();
         match row.embedding {
-            Some(e) if e.len() == models.dim() => {
-                places.push(IndexedPlace::new(meta, &graph, e, labelled).with_views(&frames));
-            }
+            Some(e) if e.len() == models.dim() => places.push((meta, graph, frames, e)),
             _ => missing.push((meta, graph, frames)),
         }
     }
@@ -90,7 +91,7 @@ pub async fn rebuild(service: &Arc<Service>, models: &Models) -> anyhow::Result<
                     .store
                     .put_embedding(meta.id, &models.model_id, &e)
                     .await?;
-                places.push(IndexedPlace::new(meta.clone(), graph, e, labelled).with_views(frames));
+                places.push((meta.clone(), graph.clone(), frames.clone(), e));
             }
         }
     }
@@ -99,6 +100,9 @@ pub async fn rebuild(service: &Arc<Service>, models: &Models) -> anyhow::Result<
     }
     let config = service.config.search.clone();
     let dim = models.dim();
+    let places = places.into_iter().map(|(meta, graph, frames, e)| {
+        IndexedPlace::new(meta, &graph, e, labelled).with_views(&frames)
+    });
     let engine = tokio::task::block_in_place(|| Engine::build(config, dim, labelled, places))?;
     Ok(engine)
 }
