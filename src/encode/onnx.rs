@@ -730,7 +730,19 @@ impl OnnxPhraseEncoder {
             }
         };
         let mut all = std::thread::scope(|scope| {
-            let helpers: Vec<_> = (1..threads).map(|_| scope.spawn(work)).collect();
+            // A thread the OS refuses (resource limits) only means fewer helpers: the
+            // calling thread encodes every chunk no helper takes.
+            let helpers: Vec<_> = (1..threads)
+                .filter_map(|_| {
+                    std::thread::Builder::new()
+                        .name("t2g-encode".into())
+                        .spawn_scoped(scope, work)
+                        .inspect_err(|e| {
+                            tracing::warn!(error = %e, "no helper thread for the phrase encoder");
+                        })
+                        .ok()
+                })
+                .collect();
             let mut all = work();
             for h in helpers {
                 match h.join() {
