@@ -176,14 +176,13 @@ impl TermMaxima {
                         continue;
                     };
                     let w = round_up(w.into());
-                    if stamp[g] == term as u32 {
-                        let entry = &mut out[at[g] as usize].1;
-                        *entry = entry.max(w);
-                    } else {
-                        stamp[g] = term as u32;
-                        at[g] = out.len() as u32;
-                        out.push((g as u32, w));
-                    }
+                    raise(
+                        &mut out,
+                        (&mut stamp[g], &mut at[g]),
+                        term as u32,
+                        g as u32,
+                        w,
+                    );
                 }
                 out.shrink_to_fit();
                 out
@@ -212,14 +211,7 @@ impl TermMaxima {
                         continue;
                     };
                     let w = round_up(w.into());
-                    if stamp[t] == g as u32 {
-                        let entry = &mut list[at[t] as usize].1;
-                        *entry = entry.max(w);
-                    } else {
-                        stamp[t] = g as u32;
-                        at[t] = list.len() as u32;
-                        list.push((g as u32, w));
-                    }
+                    raise(list, (&mut stamp[t], &mut at[t]), g as u32, g as u32, w);
                 }
             }
         }
@@ -243,6 +235,21 @@ impl TermMaxima {
 
     pub fn bytes(&self) -> usize {
         self.0.iter().map(|l| l.capacity() * 8 + 24).sum()
+    }
+}
+
+/// Adds `(group, w)` to a term's maxima `list`, or raises the group's entry to `w` if the
+/// list already has it: `seen` (the last mark, and where its entry is) says so when it holds
+/// `mark`, which names the current term (postings) or group (rows).
+fn raise(list: &mut Vec<(u32, f32)>, seen: (&mut u32, &mut u32), mark: u32, group: u32, w: f32) {
+    let (last, at) = seen;
+    if *last == mark {
+        let entry = &mut list[*at as usize].1;
+        *entry = entry.max(w);
+    } else {
+        *last = mark;
+        *at = list.len() as u32;
+        list.push((group, w));
     }
 }
 
