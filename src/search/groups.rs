@@ -32,6 +32,12 @@ const MAX_SIZE: usize = 256;
 const MIN_COSINE: f32 = 0.9;
 /// Breadth of the search for the nearest leader.
 const LEADER_EF: usize = 64;
+/// Nearest leaders considered for a place: it joins the nearest whose group has room. With
+/// only the nearest, a place whose nearest group was full founded a group of its own, and
+/// every later near-copy that met a full group did the same: at 1M synthetic places (2000
+/// near-copies of each of 501 places) groups multiplied, and the leaders' HNSW searches
+/// took nearly all of a half-hour build.
+const LEADER_CHOICES: usize = 8;
 /// Added to every spread (radians): the f32 dot products the angles come from are rounded.
 const ANGLE_SLACK: f64 = 1e-4;
 const NONE: u32 = u32::MAX;
@@ -106,20 +112,25 @@ impl Groups {
         if self.of.len() <= slot {
             self.of.resize(slot + 1, NONE);
         }
-        let nearest = self
+        let mut nearest: Vec<(usize, f32)> = self
             .leaders
-            .search(&embedding, 1, LEADER_EF)
-            .first()
+            .search(&embedding, LEADER_CHOICES, LEADER_EF)
+            .into_iter()
             .map(|n| n.d_id)
-            .filter(|&g| g < self.members.len());
-        if let Some(g) = nearest {
-            let cos = dense.dot(&embedding, self.leader(g));
-            if cos >= MIN_COSINE && self.members[g].len() < MAX_SIZE {
-                self.of[slot] = g as u32;
-                self.members[g].push(slot as u32);
-                self.spread[g] = self.spread[g].max(angle(cos) + ANGLE_SLACK);
-                return;
-            }
+            .filter(|&g| g < self.members.len())
+            .map(|g| (g, dense.dot(&embedding, self.leader(g))))
+            .collect();
+        // By exact cosine, ties by group: HNSW's own order comes from its distances.
+        nearest.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+        let room = nearest
+            .into_iter()
+            .take_while(|&(_, cos)| cos >= MIN_COSINE)
+            .find(|&(g, _)| self.members[g].len() < MAX_SIZE);
+        if let Some((g, cos)) = room {
+            self.of[slot] = g as u32;
+            self.members[g].push(slot as u32);
+            self.spread[g] = self.spread[g].max(angle(cos) + ANGLE_SLACK);
+            return;
         }
         let g = self.members.len();
         self.of[slot] = g as u32;
@@ -324,6 +335,35 @@ mod tests {
         let q = unit(&[0.0, 0.0, 0.0, 1.0]);
         let g0 = groups.group_of(0).expect("assigned");
         assert!(bound(&groups, &dense, g0, &q) < 0.3);
+    }
+
+    #[test]
+    fn near_copies_past_a_full_group_fill_the_next_one() {
+        // 600 near-copies of one direction: ⌈600 / 256⌉ groups, not one per copy that met a
+        // full group first.
+        let mut rng = 7u64;
+        let mut noise = || {
+            rng = rng
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((rng >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 0.02
+        };
+        let vectors: Vec<Vec<f32>> = (0..600)
+            .map(|_| {
+                unit(
+                    &(0..8)
+                        .map(|d| if d == 0 { 1.0 } else { noise() })
+                        .collect::<Vec<_>>(),
+                )
+            })
+            .collect();
+        let dense = index(&vectors);
+        let mut groups = Groups::new(8, &HnswConfig::default());
+        groups.form(&dense);
+        assert_eq!(groups.len(), 3);
+        let mut sizes: Vec<usize> = (0..3).map(|g| groups.members(g).len()).collect();
+        sizes.sort_unstable();
+        assert_eq!(sizes, [88, 256, 256]);
     }
 
     #[test]
