@@ -159,7 +159,10 @@ for run in $(seq 1 "$runs"); do
         sleep 1 # the import is under way
         load "$phase-$run" "$dir/texts.jsonl" "$connections"
         curl -sf "$base/metrics" | grep -E '^t2g_index_places ' > "$out/$phase-$run.places" || true
-        wait "$importer" ;;
+        wait "$importer"
+        # How long the import's index refreshes took, and how long each held the write lock.
+        curl -sf "$base/metrics" | grep -E '^t2g_index_refresh(_hold)?_seconds_(sum|count) ' \
+          > "$out/$phase-$run.refresh" || true ;;
       burst)
         cp -r "$template" "$dir/data"; start "$dir/data"
         head -n 600 "$dir/texts.jsonl" > "$dir/burst.jsonl"
@@ -205,6 +208,14 @@ for phase in phases:
             places, secs = open(os.path.join(out, f"{phase}-{run}.import")).read().split()
             at_end = open(os.path.join(out, f"{phase}-{run}.places")).read().split()[-1:] or ["?"]
             extra = f"; import beside it: {places} places in {secs} s ({int(places) / float(secs):.1f}/s), {at_end[0]} indexed when the queries ended"
+            m = {}
+            path = os.path.join(out, f"{phase}-{run}.refresh")
+            if os.path.exists(path):
+                m = dict((k, float(v)) for k, v in (l.split() for l in open(path) if l.strip()))
+            for name, what in (("t2g_index_refresh_seconds", "refreshes"), ("t2g_index_refresh_hold_seconds", "their write hold")):
+                n = m.get(f"{name}_count", 0)
+                if n:
+                    extra += f"; {what}: {int(n)}, mean {m[f'{name}_sum'] / n * 1e3:.1f} ms"
         print(f"{phase:>13} run {run}: {r['requests_per_s']:.1f} q/s, {ok} 2xx, {no_object} 422, "
               f"{bad} other, {errors} failed; ms p50 {p['p50']:.1f} p90 {p['p90']:.1f} "
               f"p99 {p['p99']:.1f} max {p['max']:.1f}; service medians (ms): {stages}{extra}")

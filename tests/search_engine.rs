@@ -282,6 +282,93 @@ fn near_duplicates_share_groups_and_fast_stays_exact_through_online_inserts() {
     );
 }
 
+/// The service's refresh: prepared from a shared borrow while writes go on, then applied.
+/// The places written before it was prepared become searchable, exactly as after a full
+/// refresh; those written after stay out until the next one; and a refresh prepared before
+/// a compaction is refused.
+#[test]
+fn a_refresh_prepared_beside_writes_shows_what_came_before_it() {
+    let w = world(300, 13);
+    let all = places(&w);
+    let mut engine =
+        Engine::build(config(0.7), DIM, true, all[..100].iter().cloned()).expect("build");
+    let mut reference =
+        Engine::build(config(0.7), DIM, true, all[..260].iter().cloned()).expect("build");
+    // Past twice the places the sketch was fitted on: the refresh refits it, and the
+    // places written meanwhile get their sketch rows when it is applied.
+    for p in &all[100..260] {
+        engine.upsert(p.clone()).expect("upsert");
+    }
+    let mut prepared = engine.prepare_refresh();
+    assert!(
+        prepared.refits_sketch(),
+        "260 places against a sketch fitted on 100"
+    );
+    // Written while the refresh is computed.
+    for p in &all[260..] {
+        engine.upsert(p.clone()).expect("upsert");
+    }
+    assert!(engine.remove(3));
+    assert!(engine.apply_refresh(&mut prepared));
+    assert_eq!(engine.visible(), 260);
+    assert!(engine.needs_refresh(), "the later writes still wait");
+    reference.remove(3);
+    let f = SearchFilter::default();
+    let ids = |h: &[t2g::search::Hit]| h.iter().map(|h| h.meta.id).collect::<Vec<_>>();
+    for target in (0..300).step_by(11) {
+        let query = EngineQuery::new(&w.graphs[target], w.embeddings[target].clone(), 0.8, true);
+        let (exact, _) = engine
+            .search(&query, 10, SearchMode::Exact, &f)
+            .expect("exact");
+        let (fast, _) = engine
+            .search(&query, 10, SearchMode::Fast, &f)
+            .expect("fast");
+        assert_eq!(ids(&fast), ids(&exact), "target {target}: fast stays exact");
+        assert!(
+            exact.iter().all(|h| h.meta.id != 3 && h.meta.id <= 260),
+            "target {target}: removed and later places stay out: {:?}",
+            ids(&exact)
+        );
+        // The removal is not in the idf yet: the scores are the reference's, whose idf
+        // still counts place 3.
+        let (expected, _) = reference
+            .search(&query, 10, SearchMode::Exact, &f)
+            .expect("ref");
+        assert_eq!(ids(&exact), ids(&expected), "target {target}");
+    }
+    engine.refresh();
+    assert_eq!((engine.visible(), engine.needs_refresh()), (300, false));
+    for target in (0..300).step_by(7) {
+        let query = EngineQuery::new(&w.graphs[target], w.embeddings[target].clone(), 0.8, true);
+        let (exact, _) = engine
+            .search(&query, 10, SearchMode::Exact, &f)
+            .expect("exact");
+        let (fast, _) = engine
+            .search(&query, 10, SearchMode::Fast, &f)
+            .expect("fast");
+        assert_eq!(
+            ids(&fast),
+            ids(&exact),
+            "target {target}, after the refresh"
+        );
+    }
+    let query = EngineQuery::new(&w.graphs[280], w.embeddings[280].clone(), 0.9, true);
+    let (hits, _) = engine
+        .search(&query, 1, SearchMode::Exact, &f)
+        .expect("search");
+    assert_eq!(
+        hits[0].meta.id, 281,
+        "a later place, searchable after the refresh"
+    );
+
+    let mut stale = engine.prepare_refresh();
+    engine.compact();
+    assert!(
+        !engine.apply_refresh(&mut stale),
+        "prepared on the numbering before"
+    );
+}
+
 #[test]
 fn upsert_replaces_remove_hides_and_compact_keeps_rankings() {
     let w = world(200, 3);
@@ -307,16 +394,16 @@ fn upsert_replaces_remove_hides_and_compact_keeps_rankings() {
     let mut replaced = places(&w).swap_remove(10);
     replaced.embedding = w.embeddings[50].iter().map(|x| -x).collect();
     engine.upsert(replaced).expect("upsert");
-    // Until the refresh, the derived weights miss the new slot: a search says so rather
-    // than read past them.
+    // Until the refresh, the derived weights miss the new slot: searches leave it out (and
+    // the version it replaced is gone at once), rather than read past the weights.
     assert!(engine.needs_refresh());
-    assert_eq!(
-        engine
-            .search(&query, 5, SearchMode::Exact, &SearchFilter::default())
-            .map(|_| ()),
-        Err(EngineError::Stale)
+    assert!(
+        !top(&engine).contains(&11),
+        "neither version before the refresh"
     );
+    assert!(engine.score_place(&query, 11).is_none());
     engine.refresh();
+    assert!(!engine.needs_refresh());
     assert_eq!(engine.len(), 200);
     assert_eq!(engine.stats().tombstones, 1);
     assert_ne!(top(&engine)[0], 11);

@@ -1340,6 +1340,9 @@ async fn metrics_docs_and_request_ids() {
         "t2g_phrase_cache_hit_ratio",
         "t2g_import_lines_total",
         "t2g_cpu_jobs_queued",
+        // The import's refreshes: computed beside the queries, put in use in a short hold.
+        "t2g_index_refresh_seconds",
+        "t2g_index_refresh_hold_seconds",
     ] {
         assert!(text.contains(metric), "{metric} missing from /metrics");
     }

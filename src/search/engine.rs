@@ -25,9 +25,9 @@ use super::dense::DenseIndex;
 use super::explain::{ExplainError, ScoreBreakdown};
 use super::geo::{GeoEvidence, GeoPrior};
 use super::groups::{Groups, TermMaxima};
-use super::lexical::{LexicalIndex, LexicalQuery, TermCounts};
+use super::lexical::{LexicalIndex, LexicalQuery, LexicalWeights, TermCounts};
 use super::neighbours::SpatialGrid;
-use super::rerank::{RankBreakdown, RerankIndex, RerankTerms};
+use super::rerank::{RankBreakdown, RerankIndex, RerankTerms, RerankWeights};
 use super::sketch::{self, Sketch};
 use super::structural::{self, StructuralIndex};
 use super::views::{ViewEvidence, ViewIndex, ViewQuery, ViewTerms};
@@ -46,10 +46,6 @@ pub enum EngineError {
     Score(#[from] ExplainError),
     #[error("the learned ranking needs a ranker model (models.ranker_dir)")]
     NoRanker,
-    /// Writes since the last [`Engine::refresh`]: the derived weights do not cover every
-    /// place yet, and searching would read past them.
-    #[error("the index changed since its last refresh")]
-    Stale,
 }
 
 /// What a ranking reports about a place besides its score.
@@ -211,12 +207,39 @@ pub struct Engine {
     groups: Groups,
     sketch: Sketch,
     maxima: Maxima,
-    /// Whether `maxima` predate the last change to the groups or the sparse weights.
-    maxima_stale: bool,
+    /// Slots `0..visible` are searched: those the derived weights (idf, term maxima, sketch)
+    /// in use cover. Slots upserted since wait for the next refresh.
+    visible: usize,
+    /// `changes` when the derived weights in use were prepared.
+    refreshed: u64,
     tombstones: usize,
     /// Counts upserts and removals: a copy built from this engine (see
     /// [`Engine::compacted`]) may replace it only if none came in between.
     changes: u64,
+    /// Bumped by every compacted copy: a [`Refresh`] prepared on another generation's slot
+    /// numbering is refused.
+    generation: u64,
+}
+
+/// An engine's derived weights computed from a shared borrow ([`Engine::prepare_refresh`]),
+/// put in use by [`Engine::apply_refresh`] in one short exclusive hold: queries go on reading
+/// the weights in use while these are computed.
+pub struct Refresh {
+    generation: u64,
+    changes: u64,
+    slots: usize,
+    sketch: Option<Sketch>,
+    lexical: LexicalWeights,
+    views: Vec<LexicalWeights>,
+    rerank: RerankWeights,
+    maxima: Maxima,
+}
+
+impl Refresh {
+    /// Whether it refits the embeddings' sketch (the index doubled since the last fit).
+    pub fn refits_sketch(&self) -> bool {
+        self.sketch.is_some()
+    }
 }
 
 /// Per sparse index, the groups' term maxima.
@@ -268,9 +291,11 @@ impl Engine {
             groups,
             sketch: Sketch::new(dim),
             maxima: Maxima::default(),
-            maxima_stale: true,
+            visible: 0,
+            refreshed: 0,
             tombstones: 0,
             changes: 0,
+            generation: 0,
         }
     }
 
@@ -404,7 +429,6 @@ impl Engine {
         // The stored (half-precision) values: the sketch bounds the cosines scored from them.
         self.sketch.push(&self.dense.embedding(slot));
         self.groups.assign(slot, &self.dense);
-        self.maxima_stale = true;
         self.lexical.insert(slot, &place.terms);
         self.views.insert(slot, &place.views);
         self.rerank.insert(slot, &place.rerank);
@@ -499,49 +523,96 @@ impl Engine {
             groups,
             sketch,
             maxima: Maxima::default(),
-            maxima_stale: true,
+            visible: 0,
+            refreshed: 0,
             tombstones: 0,
             changes: self.changes,
+            generation: self.generation + 1,
         };
         engine.refresh();
         engine
     }
 
-    /// True when lexical weights must be recomputed ([`Engine::refresh`]) before searching,
-    /// or the embeddings' sketch refitted.
+    /// True when writes since the last refresh wait for it: places upserted since are not
+    /// searched, and removals have not reached the idf yet. Also when the embeddings' sketch
+    /// is due for a refit.
     pub fn needs_refresh(&self) -> bool {
-        self.maxima_stale
+        self.visible != self.metas.len()
+            || self.refreshed != self.changes
             || self.lexical.is_dirty()
             || self.views.is_dirty()
             || self.rerank.is_dirty()
             || self.sketch.stale(self.dense.len())
     }
 
-    /// Recomputes idf-dependent lexical weights, and the groups' term maxima, after inserts
-    /// or removals.
+    /// Slots searched: those inserted before the refresh in use was prepared.
+    pub fn visible(&self) -> usize {
+        self.visible
+    }
+
+    /// Recomputes the derived weights (idf, the groups' term maxima, the sketch) after
+    /// upserts or removals, and makes every place searchable.
     pub fn refresh(&mut self) {
-        if !self.needs_refresh() {
-            return;
+        if self.needs_refresh() {
+            let mut refresh = self.prepare_refresh();
+            self.apply_refresh(&mut refresh);
         }
-        if self.sketch.stale(self.dense.len()) {
-            self.sketch = Sketch::fit(&self.dense, sketch::RANK);
-        }
-        self.lexical.refresh();
-        self.views.refresh();
-        self.rerank.refresh();
-        self.maxima = Maxima {
-            place: TermMaxima::from_rows(self.lexical.term_ids(), &self.groups, |s| {
-                self.lexical.weights(s)
-            }),
+    }
+
+    /// The derived weights of the places as they are now, from a shared borrow (the O(places)
+    /// part of [`refresh`](Self::refresh)).
+    pub fn prepare_refresh(&self) -> Refresh {
+        let sketch = self
+            .sketch
+            .stale(self.dense.len())
+            .then(|| Sketch::fit(&self.dense, sketch::RANK));
+        let lexical = self.lexical.prepare();
+        let views = self.views.prepare();
+        let maxima = Maxima {
+            place: TermMaxima::from_rows(self.lexical.term_ids(), &self.groups, |s| lexical.row(s)),
             views: self
                 .views
                 .indexes()
                 .iter()
-                .map(|ix| TermMaxima::from_rows(ix.term_ids(), &self.groups, |s| ix.weights(s)))
+                .zip(&views)
+                .map(|(ix, w)| TermMaxima::from_rows(ix.term_ids(), &self.groups, |s| w.row(s)))
                 .collect(),
             structural: TermMaxima::build(self.structural.postings(), &self.groups),
         };
-        self.maxima_stale = false;
+        Refresh {
+            generation: self.generation,
+            changes: self.changes,
+            slots: self.metas.len(),
+            sketch,
+            lexical,
+            views,
+            rerank: self.rerank.prepare(),
+            maxima,
+        }
+    }
+
+    /// Puts a [`prepare_refresh`](Self::prepare_refresh) in use (moves, and the sketch rows
+    /// of places upserted since), leaving the replaced weights in `refresh` so that the
+    /// caller frees them outside its lock. Returns false, changing nothing, for a refresh
+    /// prepared before a compaction or older than the one in use. Writes since it was
+    /// prepared stay pending: [`needs_refresh`](Self::needs_refresh) says so.
+    pub fn apply_refresh(&mut self, refresh: &mut Refresh) -> bool {
+        if refresh.generation != self.generation || refresh.changes < self.refreshed {
+            return false;
+        }
+        if let Some(sketch) = refresh.sketch.as_mut() {
+            for slot in sketch.fitted_on()..self.dense.len() {
+                sketch.push(&self.dense.embedding(slot));
+            }
+            std::mem::swap(&mut self.sketch, sketch);
+        }
+        self.lexical.apply(&mut refresh.lexical);
+        self.views.apply(&mut refresh.views);
+        self.rerank.apply(&mut refresh.rerank);
+        std::mem::swap(&mut self.maxima, &mut refresh.maxima);
+        self.refreshed = refresh.changes;
+        self.visible = refresh.slots;
+        true
     }
 
     /// The exact fused score of `query` against the place with `id`.
@@ -551,6 +622,9 @@ impl Engine {
         id: i64,
     ) -> Option<Result<ScoreBreakdown, EngineError>> {
         let slot = *self.by_id.get(&id)?;
+        if slot >= self.visible {
+            return None;
+        }
         let lq = self.lexical_query(query);
         let cos = self.dense.cosine(&query.embedding, slot);
         Some(self.breakdown_with(query, &lq, &SpQuery::new(&query.sp), slot, cos))
@@ -627,7 +701,7 @@ impl Engine {
     }
 
     fn admits(&self, slot: usize, filter: &SearchFilter) -> Option<Option<f64>> {
-        if !self.live[slot] {
+        if slot >= self.visible || !self.live[slot] {
             return None;
         }
         let meta = &self.metas[slot];
@@ -645,8 +719,8 @@ impl Engine {
         }
     }
 
-    /// The `k` best places for `query`, best first (ties broken by insertion order).
-    /// [`EngineError::Stale`] unless [`Engine::refresh`] ran since the last write.
+    /// The `k` best places for `query`, best first (ties broken by insertion order), among
+    /// the places the last refresh covers (see [`Engine::needs_refresh`]).
     pub fn search(
         &self,
         query: &EngineQuery,
@@ -654,9 +728,6 @@ impl Engine {
         mode: SearchMode,
         filter: &SearchFilter,
     ) -> Result<(Vec<Hit>, SearchStats), EngineError> {
-        if self.needs_refresh() {
-            return Err(EngineError::Stale);
-        }
         if query.embedding.len() != self.dim() {
             return Err(EngineError::Dimension {
                 expected: self.dim(),
@@ -740,7 +811,7 @@ impl Engine {
                 // still lets it reach the k-th score.
                 for &slot in self.groups.members(g) {
                     let slot = slot as usize;
-                    if is_candidate[slot] || !self.live[slot] {
+                    if is_candidate[slot] || slot >= self.visible || !self.live[slot] {
                         continue;
                     }
                     if !top.admits(semantic * self.sketch.cosine_bound(&sketched, slot) + rest) {

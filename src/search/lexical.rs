@@ -159,7 +159,8 @@ pub struct LexicalIndex {
     df: Vec<u32>,
     docs: Vec<Doc>,
     live_docs: usize,
-    /// Per slot: `(term id, weight)` sorted by term id, valid when `!dirty`.
+    /// Per slot: `(term id, weight)` sorted by term id, as of the last refresh (slots
+    /// inserted since have none yet).
     weights: Vec<Vec<(u32, f64)>>,
     idf: Vec<f64>,
     /// Counts only: no weights kept, a document's weights are computed from its
@@ -168,7 +169,29 @@ pub struct LexicalIndex {
     lean: bool,
     /// Lean indexes: per slot, the L2 norm of its tf·idf weights (0 for a removed slot).
     norms: Vec<f64>,
-    dirty: bool,
+    /// Counts inserts and removals; `refreshed` is its value when the weights in use were
+    /// computed ([`LexicalIndex::prepare`]).
+    version: u64,
+    refreshed: u64,
+}
+
+/// An index's idf and document weights computed from a shared borrow
+/// ([`LexicalIndex::prepare`]), to be put in use by [`LexicalIndex::apply`]: the engine
+/// computes them beside the queries, which go on reading the weights in use meanwhile.
+#[derive(Debug, Clone, Default)]
+pub struct LexicalWeights {
+    version: u64,
+    idf: Vec<f64>,
+    weights: Vec<Vec<(u32, f64)>>,
+    norms: Vec<f64>,
+}
+
+impl LexicalWeights {
+    /// The document's `(term id, weight)` row, as [`LexicalIndex::weights`] will give it
+    /// once applied.
+    pub fn row(&self, slot: usize) -> &[(u32, f64)] {
+        self.weights.get(slot).map_or(&[], Vec::as_slice)
+    }
 }
 
 impl LexicalIndex {
@@ -214,7 +237,7 @@ impl LexicalIndex {
         ids.sort_unstable();
         self.live_docs += 1;
         self.docs[slot] = Doc::new(&ids);
-        self.dirty = true;
+        self.version += 1;
     }
 
     /// Removes the document of `slot`; its terms stop counting towards the idf.
@@ -230,11 +253,12 @@ impl LexicalIndex {
         }
         *doc = Doc::default();
         self.live_docs -= 1;
-        self.dirty = true;
+        self.version += 1;
     }
 
+    /// Whether documents changed since the weights in use were computed.
     pub fn is_dirty(&self) -> bool {
-        self.dirty
+        self.version != self.refreshed
     }
 
     /// Whether `slot` holds a live document.
@@ -244,36 +268,58 @@ impl LexicalIndex {
 
     /// Recomputes idf and document weights if documents changed since last time.
     pub fn refresh(&mut self) {
-        if !self.dirty {
-            return;
+        if self.is_dirty() {
+            let mut weights = self.prepare();
+            self.apply(&mut weights);
         }
+    }
+
+    /// The idf and document weights of the documents as they are now, from a shared borrow.
+    pub fn prepare(&self) -> LexicalWeights {
         let n = self.live_docs as f64;
-        self.idf = self
+        let idf: Vec<f64> = self
             .df
             .iter()
             .map(|&df| ((1.0 + n) / (1.0 + f64::from(df))).ln() + 1.0)
             .collect();
-        if self.lean {
-            let sublinear = self.options.sublinear_tf;
-            self.norms = self
+        let sublinear = self.options.sublinear_tf;
+        let (weights, norms) = if self.lean {
+            let norms = self
                 .docs
                 .iter()
                 .map(|d| {
                     d.counts()
-                        .map(|(id, c)| (tf(c, sublinear) * self.idf[id as usize]).powi(2))
+                        .map(|(id, c)| (tf(c, sublinear) * idf[id as usize]).powi(2))
                         .sum::<f64>()
                         .sqrt()
                 })
                 .collect();
-            self.dirty = false;
-            return;
+            (Vec::new(), norms)
+        } else {
+            let weights = self
+                .docs
+                .iter()
+                .map(|doc| weigh(doc.counts(), &idf, sublinear))
+                .collect();
+            (weights, Vec::new())
+        };
+        LexicalWeights {
+            version: self.version,
+            idf,
+            weights,
+            norms,
         }
-        self.weights = self
-            .docs
-            .iter()
-            .map(|doc| weigh(doc.counts(), &self.idf, self.options.sublinear_tf))
-            .collect();
-        self.dirty = false;
+    }
+
+    /// Puts weights from [`prepare`](Self::prepare) in use, leaving the replaced ones in
+    /// `weights` (to be freed by the caller, outside any lock). Documents inserted after they
+    /// were prepared score 0 until the next refresh, and the engine keeps them and removed
+    /// documents out of its results.
+    pub fn apply(&mut self, weights: &mut LexicalWeights) {
+        std::mem::swap(&mut self.refreshed, &mut weights.version);
+        std::mem::swap(&mut self.idf, &mut weights.idf);
+        std::mem::swap(&mut self.weights, &mut weights.weights);
+        std::mem::swap(&mut self.norms, &mut weights.norms);
     }
 
     /// The query's weighted vector under the current idf; unknown terms are ignored, as
@@ -283,7 +329,8 @@ impl LexicalIndex {
             .terms()
             .filter_map(|(term, count)| {
                 let id = *self.terms.get(term)?;
-                (self.df[id as usize] > 0).then_some((id, count))
+                // Terms first seen after the last refresh have no idf yet.
+                (self.df[id as usize] > 0 && (id as usize) < self.idf.len()).then_some((id, count))
             })
             .collect();
         ids.sort_unstable();
@@ -367,7 +414,7 @@ impl LexicalIndex {
             out.live_docs += 1;
             debug_assert_eq!(out.docs.len(), new_slot + 1);
         }
-        out.dirty = true;
+        out.version = 1;
         out.refresh();
         out
     }

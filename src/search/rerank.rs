@@ -39,7 +39,7 @@ use serde::{Deserialize, Serialize};
 
 use super::config::{Ranking, SearchMode};
 use super::engine::{Engine, EngineError, EngineQuery, Hit, SearchFilter, SearchStats};
-use super::lexical::{LexicalIndex, LexicalQuery, TermCounts, graph_text};
+use super::lexical::{LexicalIndex, LexicalQuery, LexicalWeights, TermCounts, graph_text};
 use super::views::{MIN_VIEWS, ViewIndex, ViewTerms};
 use crate::graph::SceneGraph;
 use crate::graph::tfidf::TfidfOptions;
@@ -377,6 +377,14 @@ impl RerankTerms {
     }
 }
 
+/// [`RerankIndex::prepare`]'s weights, for [`RerankIndex::apply`].
+#[derive(Debug, Clone)]
+pub struct RerankWeights {
+    chars: LexicalWeights,
+    words: LexicalWeights,
+    char_views: Vec<LexicalWeights>,
+}
+
 /// The re-ranker's own indexes: counts only, scored on the candidates alone.
 #[derive(Debug, Clone)]
 pub struct RerankIndex {
@@ -414,6 +422,23 @@ impl RerankIndex {
         self.chars.refresh();
         self.words.refresh();
         self.char_views.refresh();
+    }
+
+    /// The indexes' weights as they would be refreshed now (see [`LexicalIndex::prepare`]).
+    pub fn prepare(&self) -> RerankWeights {
+        RerankWeights {
+            chars: self.chars.prepare(),
+            words: self.words.prepare(),
+            char_views: self.char_views.prepare(),
+        }
+    }
+
+    /// Puts [`prepare`](Self::prepare)'s weights in use, leaving the replaced ones in
+    /// `weights`.
+    pub fn apply(&mut self, weights: &mut RerankWeights) {
+        self.chars.apply(&mut weights.chars);
+        self.words.apply(&mut weights.words);
+        self.char_views.apply(&mut weights.char_views);
     }
 
     pub fn compacted(&self, keep: &[usize]) -> Self {
@@ -585,11 +610,16 @@ impl Engine {
         exclude: &[i64],
     ) -> Option<FeatureVector> {
         let slot = *self.by_id.get(&id)?;
+        if slot >= self.visible() {
+            return None;
+        }
         let (views, adjacent, best) = prepared.views.evidence(&self.views, slot);
         let char_views = prepared.char_views.aligned(&self.rerank.char_views, slot);
         let location = |s: usize| {
-            (self.live[s] && exclude.binary_search(&self.metas[s].id).is_err())
-                .then(|| self.metas[s].location)
+            (s < self.visible()
+                && self.live[s]
+                && exclude.binary_search(&self.metas[s].id).is_err())
+            .then(|| self.metas[s].location)
         };
         let neighbours = self
             .grid

@@ -13,7 +13,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::lexical::{LexicalIndex, LexicalQuery, TermCounts};
+use super::lexical::{LexicalIndex, LexicalQuery, LexicalWeights, TermCounts};
 use crate::graph::SceneGraph;
 use crate::graph::tfidf::TfidfOptions;
 
@@ -139,6 +139,18 @@ impl ViewIndex {
     pub fn refresh(&mut self) {
         for p in &mut self.positions {
             p.refresh();
+        }
+    }
+
+    /// Per position, its weights as they would be refreshed now ([`LexicalIndex::prepare`]).
+    pub fn prepare(&self) -> Vec<LexicalWeights> {
+        self.positions.iter().map(LexicalIndex::prepare).collect()
+    }
+
+    /// Puts [`prepare`](Self::prepare)'s weights in use; a position added since keeps none.
+    pub fn apply(&mut self, weights: &mut [LexicalWeights]) {
+        for (p, w) in self.positions.iter_mut().zip(weights) {
+            p.apply(w);
         }
     }
 

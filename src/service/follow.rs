@@ -15,7 +15,6 @@ use std::time::Duration;
 
 use super::Service;
 use super::error::ServiceError;
-use super::places::timed_refresh;
 use crate::graph::SceneGraph;
 use crate::search::IndexedPlace;
 use crate::store::{IndexRow, PlaceChange, StoreError};
@@ -192,8 +191,9 @@ impl Service {
         Ok(())
     }
 
-    /// Puts `places` into the index and takes `gone` out, under one hold of its write lock.
-    /// Returns the embeddings it had to compute (to store them).
+    /// Puts `places` into the index and takes `gone` out, under one hold of its write lock,
+    /// then refreshes it beside the queries. Returns the embeddings it had to compute (to
+    /// store them).
     fn index_followed(
         &self,
         places: Vec<(IndexRow<SceneGraph>, Vec<SceneGraph>)>,
@@ -247,8 +247,11 @@ impl Service {
                 tracing::error!(error = %e, "indexing a followed place failed");
             }
         }
-        timed_refresh(&mut engine);
         loaded.record_len(&engine);
+        drop(engine);
+        if let Err(e) = self.refresh_index() {
+            tracing::error!(error = %e, "refreshing the index after followed changes failed");
+        }
         stored
     }
 }

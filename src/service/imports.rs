@@ -446,15 +446,14 @@ impl Service {
             }
             Err(e) => return Err(e.into()),
         };
-        // Indexed in one hold of the index lock and refreshed with it, in the background
-        // lane: the next query finds the index current instead of rebuilding it on its own
-        // time (see `index_places`).
+        // Indexed and refreshed in the background lane, beside the queries (see
+        // `index_places`): the batch is searchable once its progress is reported.
         let indexed: Vec<(i64, _)> = ids.iter().map(|(id, _)| *id).zip(prepared).collect();
         let tombstones = self
             .cpu_in(Lane::Background, move |s| {
                 let batch: Vec<(i64, &PreparedPlace)> =
                     indexed.iter().map(|(id, p)| (*id, p)).collect();
-                s.index_places(&batch, true)
+                s.index_places(&batch)
             })
             .await?;
         // Re-imported places leave their earlier versions behind as tombstones.

@@ -46,6 +46,10 @@ pub struct Loaded {
     /// Places in the index, stored by each writer before it releases the write lock, so
     /// that readers count them without waiting ([`Loaded::index_len`]).
     places: std::sync::atomic::AtomicUsize,
+    /// Held while a writer refreshes the index ([`Service::refresh_index`]): one refresh
+    /// at a time, so that writers that come together share one rather than each computing
+    /// its own.
+    refreshing: std::sync::Mutex<()>,
 }
 
 impl Loaded {
@@ -201,6 +205,7 @@ impl Service {
                 engine: RwLock::new(engine),
                 last_stats: std::sync::Mutex::new(None),
                 places,
+                refreshing: std::sync::Mutex::new(()),
             })
             .is_err()
         {

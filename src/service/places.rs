@@ -157,19 +157,14 @@ impl Service {
     /// committed: this also drops its cached graph). Returns the index's share of tombstones
     /// (for `Service::compact_soon`).
     pub fn index_place(&self, id: i64, prepared: &PreparedPlace) -> Result<f64, ServiceError> {
-        self.index_places(&[(id, prepared)], false)
+        self.index_places(&[(id, prepared)])
     }
 
-    /// [`index_place`](Self::index_place) for a batch, under one hold of the index's write
-    /// lock, refreshed before it is released when `refresh` (imports): queries see the index
-    /// before the batch or after it, refreshed once. Indexing place by place let a query
-    /// slip in after each place, find the index stale and rebuild its weights: a full
-    /// rebuild per place, each blocking every query.
-    pub fn index_places(
-        &self,
-        places: &[(i64, &PreparedPlace)],
-        refresh: bool,
-    ) -> Result<f64, ServiceError> {
+    /// [`index_place`](Self::index_place) for a batch, then one refresh for all of it
+    /// ([`Service::refresh_index`]). Each place enters under a write hold of its own, so
+    /// queries are not held up for the whole batch; none of it is searched before the
+    /// refresh, which makes the batch searchable at once.
+    pub fn index_places(&self, places: &[(i64, &PreparedPlace)]) -> Result<f64, ServiceError> {
         let loaded = self.loaded()?;
         let mut built = Vec::with_capacity(places.len());
         for &(id, prepared) in places {
@@ -195,17 +190,14 @@ impl Service {
                 .with_views(&prepared.frame_graphs),
             );
         }
-        let mut engine = loaded
-            .engine
-            .write()
-            .map_err(|_| ServiceError::Internal("index lock poisoned".into()))?;
+        let poisoned = || ServiceError::Internal("index lock poisoned".into());
         for place in built {
+            let mut engine = loaded.engine.write().map_err(|_| poisoned())?;
             engine.upsert(place)?;
+            loaded.record_len(&engine);
         }
-        if refresh {
-            timed_refresh(&mut engine);
-        }
-        loaded.record_len(&engine);
+        self.refresh_index()?;
+        let engine = loaded.engine.read().map_err(|_| poisoned())?;
         Ok(engine.tombstone_ratio())
     }
 
@@ -233,23 +225,56 @@ impl Service {
         Ok(out)
     }
 
-    /// The index, read-locked, with its derived weights (IDF, term maxima, sketch) up to date:
-    /// if writes left them stale, they are refreshed under the write lock first (timed in
-    /// `t2g_index_refresh_seconds`). The check is made under the read lock that is returned,
-    /// so a write landing between the refresh and the read is caught and refreshed too.
-    /// Imports refresh with each batch ([`Service::index_places`]), so queries find the index
-    /// stale only after single writes.
-    pub fn fresh_index(&self) -> Result<RwLockReadGuard<'_, Engine>, ServiceError> {
+    /// The index, read-locked, for a query. Queries never refresh it and never wait for a
+    /// refresh: they search the places the last refresh covers. Every writer refreshes the
+    /// index before it acknowledges ([`Service::refresh_index`]), so an acknowledged write
+    /// is searchable; a write still in flight is not yet (and a place it replaces is out of
+    /// the results until it is acknowledged).
+    pub fn read_index(&self) -> Result<RwLockReadGuard<'_, Engine>, ServiceError> {
+        self.loaded()?
+            .engine
+            .read()
+            .map_err(|_| ServiceError::Internal("index lock poisoned".into()))
+    }
+
+    /// Makes the index's writes searchable: the derived weights (idf, the groups' term
+    /// maxima, the sketch) are computed under a read hold, beside the queries, and put in use
+    /// in one short write hold (timed in `t2g_index_refresh_seconds` and
+    /// `t2g_index_refresh_hold_seconds`). One refresh runs at a time; a writer that comes
+    /// while another refreshes waits for it, and then refreshes what came since, if anything.
+    /// Blocking: call it on the CPU pool.
+    pub fn refresh_index(&self) -> Result<(), ServiceError> {
         let loaded = self.loaded()?;
         let poisoned = || ServiceError::Internal("index lock poisoned".into());
-        loop {
-            let engine = loaded.engine.read().map_err(|_| poisoned())?;
-            if !engine.needs_refresh() {
-                return Ok(engine);
+        let _one = loaded.refreshing.lock().map_err(|_| poisoned())?;
+        // A refresh prepared before a compaction swapped its copy in is refused; the copy
+        // came refreshed, so the next round finds only the writes since, if any.
+        for _ in 0..3 {
+            let started = Instant::now();
+            let mut prepared = {
+                let engine = loaded.engine.read().map_err(|_| poisoned())?;
+                if !engine.needs_refresh() {
+                    return Ok(());
+                }
+                engine.prepare_refresh()
+            };
+            let held = Instant::now();
+            let applied = loaded
+                .engine
+                .write()
+                .map_err(|_| poisoned())?
+                .apply_refresh(&mut prepared);
+            let held = held.elapsed();
+            // The replaced weights, freed outside the lock.
+            drop(prepared);
+            if applied {
+                metrics::histogram!("t2g_index_refresh_seconds")
+                    .record(started.elapsed().as_secs_f64());
+                metrics::histogram!("t2g_index_refresh_hold_seconds").record(held.as_secs_f64());
+                return Ok(());
             }
-            drop(engine);
-            timed_refresh(&mut *loaded.engine.write().map_err(|_| poisoned())?);
         }
+        Ok(())
     }
 
     fn indexed(&self, id: i64) -> bool {
@@ -282,6 +307,14 @@ impl Service {
                     .map_err(|_| ServiceError::Internal("index lock poisoned".into()))?;
                 engine.remove(id);
                 loaded.record_len(&engine);
+                drop(engine);
+                // The place is out of the results already; the refresh takes it out of the
+                // idf, beside the queries.
+                s.refresh_index()?;
+                let engine = loaded
+                    .engine
+                    .read()
+                    .map_err(|_| ServiceError::Internal("index lock poisoned".into()))?;
                 Ok(engine.tombstone_ratio())
             })
             .await?;
@@ -345,14 +378,4 @@ pub fn place_out(p: StoredPlace) -> Result<PlaceOut, ServiceError> {
         updated_at: p.updated_at,
         outcome: None,
     })
-}
-
-/// [`Engine::refresh`] if the index is stale, timed in
-/// `t2g_index_refresh_seconds`.
-pub(super) fn timed_refresh(engine: &mut Engine) {
-    if engine.needs_refresh() {
-        let started = Instant::now();
-        engine.refresh();
-        metrics::histogram!("t2g_index_refresh_seconds").record(started.elapsed().as_secs_f64());
-    }
 }

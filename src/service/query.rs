@@ -233,7 +233,7 @@ impl Service {
         let started = Instant::now();
         let query = EngineQuery::new(graph, embedding, alpha, self.config.kernel.labelled)
             .with_views(views);
-        let engine = self.fresh_index()?;
+        let engine = self.read_index()?;
         // The confidence reads the first `confidence::TOP` candidates and the learned
         // ranking's second stage re-scores its `refine_depth`, whatever k asks for.
         let mut depth = k;
