@@ -33,6 +33,10 @@ use crate::traversal::parse_line;
 
 /// Lines processed per transaction.
 const BATCH_LINES: usize = 64;
+/// An import's places are searchable within this of the last refresh, plus the refresh's own
+/// time (~130 ms at 5–10k places): refreshing once per batch instead spent ~40 % of an
+/// import's CPU on recomputing every place's weights.
+const IMPORT_REFRESH_WITHIN: std::time::Duration = std::time::Duration::from_millis(750);
 /// Lines parsed per CPU job (a few ms each): requests overtake an import between jobs.
 const PARSE_JOB_LINES: usize = 8;
 /// Per-line errors listed by `GET /imports/{id}`.
@@ -348,6 +352,8 @@ impl Service {
                 return Ok(Ended::LeaseLost);
             }
         }
+        // A succeeded job's places are all searchable.
+        self.cpu_in(Lane::Background, |s| s.refresh_index()).await?;
         let now = self
             .store
             .set_job_status(id, JobStatus::Succeeded, None)
@@ -446,16 +452,17 @@ impl Service {
             }
             Err(e) => return Err(e.into()),
         };
-        // Indexed and refreshed in the background lane, beside the queries (see
-        // `index_places`): the batch is searchable once its progress is reported.
+        // Indexed in the background lane, and searchable within IMPORT_REFRESH_WITHIN (the
+        // refresh is computed beside the queries, see `index_places`).
         let indexed: Vec<(i64, _)> = ids.iter().map(|(id, _)| *id).zip(prepared).collect();
         let tombstones = self
             .cpu_in(Lane::Background, move |s| {
                 let batch: Vec<(i64, &PreparedPlace)> =
                     indexed.iter().map(|(id, p)| (*id, p)).collect();
-                s.index_places(&batch)
+                s.index_places(&batch, false)
             })
             .await?;
+        self.refresh_within(IMPORT_REFRESH_WITHIN).await?;
         // Re-imported places leave their earlier versions behind as tombstones.
         self.compact_soon(tombstones);
         metrics::counter!("t2g_import_lines_total", "outcome" => "ok").increment(rows.len() as u64);

@@ -50,6 +50,10 @@ pub struct Loaded {
     /// at a time, so that writers that come together share one rather than each computing
     /// its own.
     refreshing: std::sync::Mutex<()>,
+    /// When a refresh was last put in use ([`Service::refresh_within`]).
+    last_refresh: std::sync::Mutex<std::time::Instant>,
+    /// Whether a refresh is scheduled ([`Service::refresh_within`]).
+    refresh_scheduled: std::sync::atomic::AtomicBool,
 }
 
 impl Loaded {
@@ -206,6 +210,8 @@ impl Service {
                 last_stats: std::sync::Mutex::new(None),
                 places,
                 refreshing: std::sync::Mutex::new(()),
+                last_refresh: std::sync::Mutex::new(std::time::Instant::now()),
+                refresh_scheduled: std::sync::atomic::AtomicBool::new(false),
             })
             .is_err()
         {

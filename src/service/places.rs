@@ -157,14 +157,19 @@ impl Service {
     /// committed: this also drops its cached graph). Returns the index's share of tombstones
     /// (for `Service::compact_soon`).
     pub fn index_place(&self, id: i64, prepared: &PreparedPlace) -> Result<f64, ServiceError> {
-        self.index_places(&[(id, prepared)])
+        self.index_places(&[(id, prepared)], true)
     }
 
-    /// [`index_place`](Self::index_place) for a batch, then one refresh for all of it
-    /// ([`Service::refresh_index`]). Each place enters under a write hold of its own, so
+    /// [`index_place`](Self::index_place) for a batch, then, when `refresh`, one refresh for
+    /// all of it ([`Service::refresh_index`]); imports refresh on their own schedule
+    /// ([`Service::refresh_within`]). Each place enters under a write hold of its own, so
     /// queries are not held up for the whole batch; none of it is searched before the
-    /// refresh, which makes the batch searchable at once.
-    pub fn index_places(&self, places: &[(i64, &PreparedPlace)]) -> Result<f64, ServiceError> {
+    /// refresh, which makes it searchable at once.
+    pub fn index_places(
+        &self,
+        places: &[(i64, &PreparedPlace)],
+        refresh: bool,
+    ) -> Result<f64, ServiceError> {
         let loaded = self.loaded()?;
         let mut built = Vec::with_capacity(places.len());
         for &(id, prepared) in places {
@@ -196,7 +201,9 @@ impl Service {
             engine.upsert(place)?;
             loaded.record_len(&engine);
         }
-        self.refresh_index()?;
+        if refresh {
+            self.refresh_index()?;
+        }
         let engine = loaded.engine.read().map_err(|_| poisoned())?;
         Ok(engine.tombstone_ratio())
     }
@@ -268,12 +275,53 @@ impl Service {
             // The replaced weights, freed outside the lock.
             drop(prepared);
             if applied {
+                if let Ok(mut last) = loaded.last_refresh.lock() {
+                    *last = Instant::now();
+                }
                 metrics::histogram!("t2g_index_refresh_seconds")
                     .record(started.elapsed().as_secs_f64());
                 metrics::histogram!("t2g_index_refresh_hold_seconds").record(held.as_secs_f64());
                 return Ok(());
             }
         }
+        Ok(())
+    }
+
+    /// Makes the index's pending writes searchable within `within` of the last refresh:
+    /// refreshes now (in the CPU pool's background lane) if that one is older, or else
+    /// schedules a refresh for when it will be (one scheduled at a time). Imports call this
+    /// after each batch rather than refreshing each: at 5–10k places, a refresh per batch of
+    /// 64 places took ~40 % of an import's CPU, as every place's weights are recomputed.
+    pub(super) async fn refresh_within(
+        self: &Arc<Self>,
+        within: std::time::Duration,
+    ) -> Result<(), ServiceError> {
+        let loaded = self.loaded()?;
+        let since = loaded
+            .last_refresh
+            .lock()
+            .map_or(within, |last| last.elapsed());
+        if since >= within {
+            return self.cpu_in(Lane::Background, |s| s.refresh_index()).await;
+        }
+        if loaded
+            .refresh_scheduled
+            .swap(true, std::sync::atomic::Ordering::SeqCst)
+        {
+            return Ok(());
+        }
+        let this = self.clone();
+        tokio::spawn(async move {
+            tokio::time::sleep(within - since).await;
+            if let Ok(loaded) = this.loaded() {
+                loaded
+                    .refresh_scheduled
+                    .store(false, std::sync::atomic::Ordering::SeqCst);
+            }
+            if let Err(e) = this.cpu_in(Lane::Background, |s| s.refresh_index()).await {
+                tracing::warn!(error = %e, "a scheduled index refresh failed; the next write retries it");
+            }
+        });
         Ok(())
     }
 
