@@ -98,6 +98,34 @@ fn places(w: &World) -> Vec<IndexedPlace> {
         .collect()
 }
 
+/// The top 10 of fast and of exact search for `query`, and the fast search's statistics.
+fn fast_and_exact(
+    engine: &Engine,
+    query: &EngineQuery,
+) -> (
+    Vec<t2g::search::Hit>,
+    Vec<t2g::search::Hit>,
+    t2g::search::engine::SearchStats,
+) {
+    let f = SearchFilter::default();
+    let (exact, _) = engine
+        .search(query, 10, SearchMode::Exact, &f)
+        .expect("exact");
+    let (fast, stats) = engine
+        .search(query, 10, SearchMode::Fast, &f)
+        .expect("fast");
+    (fast, exact, stats)
+}
+
+/// The world's place `target` as the query.
+fn own_query(w: &World, target: usize, alpha: f64) -> EngineQuery {
+    EngineQuery::new(&w.graphs[target], w.embeddings[target].clone(), alpha, true)
+}
+
+fn hit_ids(hits: &[t2g::search::Hit]) -> Vec<i64> {
+    hits.iter().map(|h| h.meta.id).collect()
+}
+
 fn config(lexical_weight: f64) -> SearchConfig {
     SearchConfig {
         lexical_weight,
@@ -179,17 +207,10 @@ fn fast_search_agrees_with_exact_on_the_top_10() {
         let n = qe.iter().map(|x| x * x).sum::<f32>().sqrt();
         qe.iter_mut().for_each(|x| *x /= n);
         let query = EngineQuery::new(&w.graphs[target], qe, 0.9, true);
-        let f = SearchFilter::default();
-        let (exact, _) = engine
-            .search(&query, 10, SearchMode::Exact, &f)
-            .expect("exact");
-        let (fast, stats) = engine
-            .search(&query, 10, SearchMode::Fast, &f)
-            .expect("fast");
+        let (fast, exact, stats) = fast_and_exact(&engine, &query);
         assert_eq!(stats.mode, "fast");
         scored.push(stats.scored);
-        let ids = |h: &[t2g::search::Hit]| h.iter().map(|h| h.meta.id).collect::<Vec<_>>();
-        if ids(&exact) == ids(&fast) {
+        if hit_ids(&exact) == hit_ids(&fast) {
             identical += 1;
         }
         // Whatever fast mode returns carries the exact score.
@@ -258,18 +279,10 @@ fn near_duplicates_share_groups_and_fast_stays_exact_through_online_inserts() {
     assert!(engine.needs_refresh());
     engine.refresh();
     assert!(engine.stats().groups <= groups + 100, "inserts join groups");
-    let f = SearchFilter::default();
     let mut opened = Vec::new();
     for target in (0..100).step_by(7) {
-        let query = EngineQuery::new(&w.graphs[target], w.embeddings[target].clone(), 0.9, true);
-        let (exact, _) = engine
-            .search(&query, 10, SearchMode::Exact, &f)
-            .expect("exact");
-        let (fast, stats) = engine
-            .search(&query, 10, SearchMode::Fast, &f)
-            .expect("fast");
-        let ids = |h: &[t2g::search::Hit]| h.iter().map(|h| h.meta.id).collect::<Vec<_>>();
-        assert_eq!(ids(&fast), ids(&exact), "target {target}");
+        let (fast, exact, stats) = fast_and_exact(&engine, &own_query(&w, target, 0.9));
+        assert_eq!(hit_ids(&fast), hit_ids(&exact), "target {target}");
         assert_eq!(stats.groups, engine.stats().groups);
         opened.push(stats.groups_opened);
     }
@@ -314,41 +327,29 @@ fn a_refresh_prepared_beside_writes_shows_what_came_before_it() {
     assert!(engine.needs_refresh(), "the later writes still wait");
     reference.remove(3);
     let f = SearchFilter::default();
-    let ids = |h: &[t2g::search::Hit]| h.iter().map(|h| h.meta.id).collect::<Vec<_>>();
     for target in (0..300).step_by(11) {
-        let query = EngineQuery::new(&w.graphs[target], w.embeddings[target].clone(), 0.8, true);
-        let (exact, _) = engine
-            .search(&query, 10, SearchMode::Exact, &f)
-            .expect("exact");
-        let (fast, _) = engine
-            .search(&query, 10, SearchMode::Fast, &f)
-            .expect("fast");
-        assert_eq!(ids(&fast), ids(&exact), "target {target}: fast stays exact");
+        let query = own_query(&w, target, 0.8);
+        let (fast, exact, _) = fast_and_exact(&engine, &query);
+        let (fast, exact) = (hit_ids(&fast), hit_ids(&exact));
+        assert_eq!(fast, exact, "target {target}: fast stays exact");
         assert!(
-            exact.iter().all(|h| h.meta.id != 3 && h.meta.id <= 260),
-            "target {target}: removed and later places stay out: {:?}",
-            ids(&exact)
+            exact.iter().all(|&id| id != 3 && id <= 260),
+            "target {target}: removed and later places stay out: {exact:?}"
         );
         // The removal is not in the idf yet: the scores are the reference's, whose idf
         // still counts place 3.
         let (expected, _) = reference
             .search(&query, 10, SearchMode::Exact, &f)
             .expect("ref");
-        assert_eq!(ids(&exact), ids(&expected), "target {target}");
+        assert_eq!(exact, hit_ids(&expected), "target {target}");
     }
     engine.refresh();
     assert_eq!((engine.visible(), engine.needs_refresh()), (300, false));
     for target in (0..300).step_by(7) {
-        let query = EngineQuery::new(&w.graphs[target], w.embeddings[target].clone(), 0.8, true);
-        let (exact, _) = engine
-            .search(&query, 10, SearchMode::Exact, &f)
-            .expect("exact");
-        let (fast, _) = engine
-            .search(&query, 10, SearchMode::Fast, &f)
-            .expect("fast");
+        let (fast, exact, _) = fast_and_exact(&engine, &own_query(&w, target, 0.8));
         assert_eq!(
-            ids(&fast),
-            ids(&exact),
+            hit_ids(&fast),
+            hit_ids(&exact),
             "target {target}, after the refresh"
         );
     }
