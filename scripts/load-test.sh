@@ -18,6 +18,8 @@
 #                 as a second traversal (the index grows from 5001 to 10002 places; their
 #                 phrases are stored, as for a fleet re-driving a mapped city): p99 against
 #                 novel-texts', whether any query was refused, how far the import got
+#   second-import the 5001 train places as a second traversal into a fresh copy of the data
+#                 dir, with no queries (phrases known, as in during-import): places/s
 #   burst         600 of the texts at once, 192 connections (T2G_LOAD_BURST_CONNECTIONS), on
 #                 a fresh server with the shipped admission control: every answer must be
 #                 200, or 503 with Retry-After (shed); p99 of the 200s
@@ -142,6 +144,10 @@ for run in $(seq 1 "$runs"); do
           set -- $(cat "$out/import.txt")
         fi
         echo "$1 $2" > "$out/import-$run.txt" ;;
+      second-import)
+        cp -r "$template" "$dir/data"; start "$dir/data"
+        set -- $(import "$dir/second-traversal.jsonl")
+        echo "$1 $2" > "$out/second-import-$run.txt" ;;
       novel-frames)
         cp -r "$template" "$dir/data"; start "$dir/data"
         load "$phase-$run" "$dir/frames.jsonl" 1 ;;
@@ -180,9 +186,9 @@ failed = False
 medians = {}
 for phase in phases:
     rows = []
-    if phase == "import":
+    if phase in ("import", "second-import"):
         for run in range(1, runs + 1):
-            places, secs = open(os.path.join(out, f"import-{run}.txt")).read().split()
+            places, secs = open(os.path.join(out, f"{phase}-{run}.txt")).read().split()
             rate = int(places) / float(secs)
             print(f"{phase:>13} run {run}: {places} places in {secs} s: {rate:.1f} places/s")
             rows.append(rate)
@@ -226,7 +232,7 @@ for phase in phases:
     medians[phase] = [statistics.median(c) for c in zip(*rows)]
 print(f"medians over {runs} run(s):")
 for phase, m in medians.items():
-    if phase == "import":
+    if phase in ("import", "second-import"):
         print(f"  {phase:>13}: {m:.1f} places/s")
         continue
     qps, p50, p99 = m
