@@ -292,7 +292,7 @@ impl Service {
     /// schedules a refresh for when it will be (one scheduled at a time). Imports call this
     /// after each batch rather than refreshing each: at 5–10k places, a refresh per batch of
     /// 64 places took ~40 % of an import's CPU, as every place's weights are recomputed.
-    pub(super) async fn refresh_within(
+    pub async fn refresh_within(
         self: &Arc<Self>,
         within: std::time::Duration,
     ) -> Result<(), ServiceError> {
