@@ -280,6 +280,74 @@ fn bench(c: &mut Criterion) {
             });
         }
         group.finish();
+
+        // An import batch: 64 new places written, then the index refreshed so that they are
+        // searchable. The service prepares the refresh beside the queries (read hold) and
+        // applies it under a write hold. Past 1024 places a refresh weighs only the places
+        // written since the last one while the writes since the last full refresh stay
+        // within 1/32 of the places; the full refresh (every place re-weighed) is timed
+        // beside it each round.
+        let mut write_ms = Vec::new();
+        let mut full_ms = Vec::new();
+        let mut prepare_ms = Vec::new();
+        let mut apply_us = Vec::new();
+        let mut incremental = 0;
+        let rounds = 5u64;
+        for round in 0..rounds {
+            let first = (n + 64 * round as usize) as i64;
+            let t = std::time::Instant::now();
+            for (i, mut place) in synthetic(&data, 64, 100 + round).enumerate() {
+                place.meta.id = first + i as i64;
+                place.meta.key = format!("batch-{}", place.meta.id);
+                engine.upsert(place).expect("upsert");
+            }
+            write_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            let t = std::time::Instant::now();
+            drop(black_box(engine.prepare_full_refresh()));
+            full_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            let t = std::time::Instant::now();
+            let mut refresh = black_box(engine.prepare_refresh());
+            prepare_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            incremental += usize::from(!refresh.is_full());
+            let t = std::time::Instant::now();
+            assert!(engine.apply_refresh(&mut refresh), "refresh applied");
+            apply_us.push(t.elapsed().as_secs_f64() * 1e6);
+            drop(refresh);
+            assert!(!engine.needs_refresh(), "the batch is visible");
+        }
+        eprintln!(
+            "search bench: {n} places, a batch of 64 new places: written in a median {:.1} ms; \
+             a full refresh prepared (beside the queries) in {:.1} ms; the refresh chosen \
+             ({incremental} of {rounds} incremental) in {:.2} ms, applied under the write \
+             hold in {:.1} µs",
+            median(write_ms),
+            median(full_ms),
+            median(prepare_ms),
+            median(apply_us),
+        );
+        let mut before: Vec<Vec<i64>> = Vec::new();
+        for q in data.queries.iter().take(agreement_queries) {
+            let (hits, _) = engine.search(q, 10, SearchMode::Fast, &f).expect("fast");
+            before.push(hits.iter().map(|h| h.meta.id).collect());
+        }
+        let t = std::time::Instant::now();
+        engine.settle();
+        let settle_ms = t.elapsed().as_secs_f64() * 1e3;
+        let same = data
+            .queries
+            .iter()
+            .take(agreement_queries)
+            .zip(&before)
+            .filter(|(q, ids)| {
+                let (hits, _) = engine.search(q, 10, SearchMode::Fast, &f).expect("fast");
+                hits.iter().map(|h| h.meta.id).eq(ids.iter().copied())
+            })
+            .count();
+        eprintln!(
+            "search bench: {n} places, settled (a full refresh) in {settle_ms:.0} ms; top-10 \
+             as before it for {same}/{} queries",
+            before.len()
+        );
         // T2G_BENCH_COMPACTION=0 leaves out the compaction (three rebuilds: long at 1M).
         if !enabled("T2G_BENCH_COMPACTION") {
             continue;

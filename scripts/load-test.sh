@@ -167,7 +167,9 @@ for run in $(seq 1 "$runs"); do
         curl -sf "$base/metrics" | grep -E '^t2g_index_places ' > "$out/$phase-$run.places" || true
         wait "$importer"
         # How long the import's index refreshes took, and how long each held the write lock.
-        curl -sf "$base/metrics" | grep -E '^t2g_index_refresh(_hold)?_seconds_(sum|count) ' \
+        curl -sf "$base/metrics" \
+          | grep -E '^t2g_index_refresh(_hold)?_seconds_(sum|count) |^t2g_index_refreshes_total\{' \
+          | sed -E 's/^t2g_index_refreshes_total\{kind="([a-z]+)"\}/refreshes_\1/' \
           > "$out/$phase-$run.refresh" || true ;;
       burst)
         cp -r "$template" "$dir/data"; start "$dir/data"
@@ -222,6 +224,9 @@ for phase in phases:
                 n = m.get(f"{name}_count", 0)
                 if n:
                     extra += f"; {what}: {int(n)}, mean {m[f'{name}_sum'] / n * 1e3:.1f} ms"
+            kinds = [f"{int(m[f'refreshes_{k}'])} {k}" for k in ("incremental", "full") if f"refreshes_{k}" in m]
+            if kinds:
+                extra += f" ({', '.join(kinds)})"
         print(f"{phase:>13} run {run}: {r['requests_per_s']:.1f} q/s, {ok} 2xx, {no_object} 422, "
               f"{bad} other, {errors} failed; ms p50 {p['p50']:.1f} p90 {p['p90']:.1f} "
               f"p99 {p['p99']:.1f} max {p['max']:.1f}; service medians (ms): {stages}{extra}")

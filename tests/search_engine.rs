@@ -370,6 +370,130 @@ fn a_refresh_prepared_beside_writes_shows_what_came_before_it() {
     );
 }
 
+/// Past 1024 places, a refresh after a few writes weighs only the places written since the
+/// last full one: fast stays exact (the groups' maxima are raised for them), rankings stay
+/// close to a fresh build's, a new word is searchable at once, and a settle gives exactly
+/// what a fresh build on the same places gives. Past 1/32 of the places written, the
+/// refresh is a full one again.
+#[test]
+fn incremental_refreshes_weigh_the_new_places_and_settle_to_a_fresh_build() {
+    let w = world(1200, 17);
+    let views = views_of(&w, 18);
+    let mut all: Vec<IndexedPlace> = places(&w)
+        .into_iter()
+        .zip(&views)
+        .map(|(p, v)| p.with_views(v))
+        .collect();
+    // A place with words no other place has, and a view position no other place has.
+    let lighthouse = SceneGraph {
+        nodes: vec![Node {
+            id: "0".into(),
+            label: "lighthouse".into(),
+            attributes: vec!["striped".into()],
+            frames: Vec::new(),
+        }],
+        edges: Vec::new(),
+    };
+    let mut four = views[1110].clone();
+    four.push(lighthouse.clone());
+    all[1110] = IndexedPlace::new(
+        PlaceMeta {
+            id: 1111,
+            key: "lighthouse".into(),
+            traversal: "even".into(),
+            location: w.locations[1110],
+        },
+        &lighthouse,
+        w.embeddings[1110].clone(),
+        true,
+    )
+    .with_views(&four);
+    let mut engine =
+        Engine::build(config(0.7), DIM, true, all[..1100].iter().cloned()).expect("build");
+    assert_eq!(engine.idf_behind(), 0);
+    let f = SearchFilter::default();
+
+    for p in &all[1100..1120] {
+        engine.upsert(p.clone()).expect("upsert");
+    }
+    assert!(engine.remove(6));
+    let mut prepared = engine.prepare_refresh();
+    assert!(!prepared.is_full(), "21 writes on 1100 places");
+    let mut twin = engine.prepare_refresh();
+    assert!(engine.apply_refresh(&mut prepared));
+    assert!(
+        !engine.apply_refresh(&mut twin),
+        "an increment of weights no longer in use"
+    );
+    assert!(!engine.needs_refresh());
+    assert_eq!((engine.visible(), engine.idf_behind()), (1120, 21));
+    assert!(engine.needs_settle());
+
+    let kept: Vec<IndexedPlace> = all[..1120]
+        .iter()
+        .filter(|p| p.meta.id != 6)
+        .cloned()
+        .collect();
+    let fresh = Engine::build(config(0.7), DIM, true, kept).expect("build");
+    let mut same_top = 0;
+    let mut targets = 0;
+    for target in (0..1120).step_by(37).chain(1100..1120) {
+        let query = own_query(&w, target, 0.8).with_views(&views[target]);
+        let (fast, exact, _) = fast_and_exact(&engine, &query);
+        let (fast, exact) = (hit_ids(&fast), hit_ids(&exact));
+        assert_eq!(fast, exact, "target {target}: fast stays exact");
+        assert!(
+            !exact.contains(&6),
+            "target {target}: the removed place is out"
+        );
+        // Within the idf's drift of a fresh build: the older places' weights are those of
+        // the last full refresh.
+        let (_, expected, _) = fast_and_exact(&fresh, &query);
+        assert_eq!(
+            exact[0], expected[0].meta.id,
+            "target {target}: the same first"
+        );
+        same_top += usize::from(exact == hit_ids(&expected));
+        targets += 1;
+    }
+    assert!(
+        same_top * 10 >= targets * 8,
+        "the same top 10 as a fresh build for {same_top} of {targets} targets"
+    );
+    // Another place's embedding: the words have to carry it.
+    let words = EngineQuery::new(&lighthouse, w.embeddings[3].clone(), 1.0, true)
+        .with_views(std::slice::from_ref(&lighthouse));
+    for mode in [SearchMode::Fast, SearchMode::Exact] {
+        let (hits, _) = engine.search(&words, 1, mode, &f).expect("search");
+        assert_eq!(hits[0].meta.id, 1111, "{mode:?}: its new words find it");
+    }
+
+    engine.settle();
+    assert_eq!((engine.idf_behind(), engine.needs_settle()), (0, false));
+    for target in (0..1120).step_by(29).chain(1100..1120) {
+        let query = own_query(&w, target, 0.8).with_views(&views[target]);
+        let (_, settled, _) = fast_and_exact(&engine, &query);
+        let (_, expected, _) = fast_and_exact(&fresh, &query);
+        assert_eq!(hit_ids(&settled), hit_ids(&expected), "target {target}");
+        for (a, b) in settled.iter().zip(&expected) {
+            assert!(
+                (a.score - b.score).abs() < 1e-12,
+                "target {target}: {} against {}",
+                a.score,
+                b.score
+            );
+        }
+    }
+
+    for p in &all[1120..1160] {
+        engine.upsert(p.clone()).expect("upsert");
+    }
+    assert!(
+        engine.prepare_refresh().is_full(),
+        "40 writes on 1119 places: past 1/32"
+    );
+}
+
 #[test]
 fn upsert_replaces_remove_hides_and_compact_keeps_rankings() {
     let w = world(200, 3);

@@ -24,7 +24,7 @@ use super::config::{SearchConfig, SearchMode};
 use super::dense::DenseIndex;
 use super::explain::{ExplainError, ScoreBreakdown};
 use super::geo::{GeoEvidence, GeoPrior};
-use super::groups::{Groups, TermMaxima};
+use super::groups::{Groups, RaisedMaxima, TermMaxima};
 use super::lexical::{LexicalIndex, LexicalQuery, LexicalWeights, TermCounts};
 use super::neighbours::SpatialGrid;
 use super::rerank::{RankBreakdown, RerankIndex, RerankTerms, RerankWeights};
@@ -219,7 +219,18 @@ pub struct Engine {
     /// Bumped by every compacted copy: a [`Refresh`] prepared on another generation's slot
     /// numbering is refused.
     generation: u64,
+    /// `changes` and the live places when the last full refresh was prepared: the idf in
+    /// use is theirs (plus that of terms first seen since), see [`Engine::prepare_refresh`].
+    full_changes: u64,
+    full_live: usize,
 }
+
+/// Below this many places every refresh recomputes all weights (it takes milliseconds).
+const INCREMENTAL_FROM: usize = 1024;
+/// A refresh weighs only the places written since the last one while the writes since the
+/// last full refresh stay within this share of the places then live: the idf's document
+/// count is then at most ln(1 + 1/32) ≈ 0.03 behind.
+const IDF_DRIFT: f64 = 1.0 / 32.0;
 
 /// An engine's derived weights computed from a shared borrow ([`Engine::prepare_refresh`]),
 /// put in use by [`Engine::apply_refresh`] in one short exclusive hold: queries go on reading
@@ -228,17 +239,39 @@ pub struct Refresh {
     generation: u64,
     changes: u64,
     slots: usize,
+    /// Live places when it was prepared.
+    live: usize,
+    /// Incremental: the engine's `refreshed` and `visible` it was prepared on (it extends
+    /// exactly those weights); `None` for a full refresh.
+    base: Option<(u64, usize)>,
     sketch: Option<Sketch>,
     lexical: LexicalWeights,
     views: Vec<LexicalWeights>,
     rerank: RerankWeights,
-    maxima: Maxima,
+    maxima: MaximaUpdate,
+}
+
+/// A full refresh rebuilds the groups' term maxima; an incremental one raises the lists of
+/// the terms its weights reach.
+enum MaximaUpdate {
+    Rebuilt(Maxima),
+    Raised {
+        place: RaisedMaxima,
+        views: Vec<RaisedMaxima>,
+        structural: RaisedMaxima,
+    },
 }
 
 impl Refresh {
     /// Whether it refits the embeddings' sketch (the index doubled since the last fit).
     pub fn refits_sketch(&self) -> bool {
         self.sketch.is_some()
+    }
+
+    /// Whether it recomputes every place's weights under a new idf (else it weighs the
+    /// places written since the last refresh only).
+    pub fn is_full(&self) -> bool {
+        self.base.is_none()
     }
 }
 
@@ -296,6 +329,8 @@ impl Engine {
             tombstones: 0,
             changes: 0,
             generation: 0,
+            full_changes: 0,
+            full_live: 0,
         }
     }
 
@@ -528,6 +563,8 @@ impl Engine {
             tombstones: 0,
             changes: self.changes,
             generation: self.generation + 1,
+            full_changes: 0,
+            full_live: 0,
         };
         engine.refresh();
         engine
@@ -551,7 +588,10 @@ impl Engine {
     }
 
     /// Recomputes the derived weights (idf, the groups' term maxima, the sketch) after
-    /// upserts or removals, and makes every place searchable.
+    /// upserts or removals, and makes every place searchable ([`prepare_refresh`]'s choice
+    /// of a full or an incremental refresh).
+    ///
+    /// [`prepare_refresh`]: Self::prepare_refresh
     pub fn refresh(&mut self) {
         if self.needs_refresh() {
             let mut refresh = self.prepare_refresh();
@@ -559,9 +599,111 @@ impl Engine {
         }
     }
 
-    /// The derived weights of the places as they are now, from a shared borrow (the O(places)
-    /// part of [`refresh`](Self::refresh)).
+    /// [`refresh`](Self::refresh), always a full one: afterwards every weight is what a
+    /// fresh build on the same places computes.
+    pub fn settle(&mut self) {
+        if self.needs_settle() {
+            let mut refresh = self.prepare_full_refresh();
+            self.apply_refresh(&mut refresh);
+        }
+    }
+
+    /// Writes the idf in use does not reflect yet: those since the last full refresh was
+    /// prepared ([`settle`](Self::settle) makes it 0).
+    pub fn idf_behind(&self) -> u64 {
+        self.changes - self.full_changes
+    }
+
+    /// Whether a full refresh would change anything: writes are pending, or the idf in use
+    /// is behind them.
+    pub fn needs_settle(&self) -> bool {
+        self.needs_refresh() || self.idf_behind() > 0
+    }
+
+    /// The derived weights of the places as they are now, from a shared borrow. Incremental
+    /// when it can be: once the index holds 1024 places and while the writes since the
+    /// last full refresh stay within 1/32 of the places then live, only the places written since the last refresh are weighed (under the idf in
+    /// use, new terms getting theirs), and the groups' maxima are raised for them: O(new
+    /// places). Otherwise it is [`prepare_full_refresh`](Self::prepare_full_refresh),
+    /// O(all places): ~0.1 s at 5–10k places, ~1.1 s at 100k (the `search` bench).
     pub fn prepare_refresh(&self) -> Refresh {
+        let drift = self.idf_behind() as f64;
+        if self.visible == 0
+            || self.full_live < INCREMENTAL_FROM
+            || drift > IDF_DRIFT * self.full_live as f64
+        {
+            return self.prepare_full_refresh();
+        }
+        let lexical = self.lexical.prepare_new();
+        let views = self.views.prepare_new();
+        // The rows re-weighed (those since the last full refresh) raise their groups'
+        // maxima; the structural weights never change, so only new places raise those.
+        let rows = |w: &LexicalWeights| {
+            let slots = w.slots();
+            let rows: Vec<(usize, usize)> = slots
+                .filter_map(|s| Some((s, self.groups.group_of(s)?)))
+                .collect();
+            rows
+        };
+        let place = {
+            let at = rows(&lexical);
+            self.maxima
+                .place
+                .raised(at.iter().map(|&(s, g)| (g, lexical.row(s))))
+        };
+        let view_maxima = views
+            .iter()
+            .enumerate()
+            .map(|(i, w)| {
+                let at = rows(w);
+                let empty = TermMaxima::default();
+                self.maxima
+                    .views
+                    .get(i)
+                    .unwrap_or(&empty)
+                    .raised(at.iter().map(|&(s, g)| (g, w.row(s))))
+            })
+            .collect();
+        let keys: Vec<(usize, Vec<(u32, f32)>)> = (self.visible..self.metas.len())
+            .filter_map(|slot| {
+                let g = self.groups.group_of(slot)?;
+                // The weights the structural postings hold (`f32`), by key id.
+                let row = self
+                    .structural
+                    .query_ids(&self.sp[slot])
+                    .map(|(w, id)| (id as u32, w as f32))
+                    .collect();
+                Some((g, row))
+            })
+            .collect();
+        let structural = self
+            .maxima
+            .structural
+            .raised(keys.iter().map(|(g, row)| (*g, row.as_slice())));
+        Refresh {
+            generation: self.generation,
+            changes: self.changes,
+            slots: self.metas.len(),
+            live: self.metas.len() - self.tombstones,
+            base: Some((self.refreshed, self.visible)),
+            sketch: self
+                .sketch
+                .stale(self.dense.len())
+                .then(|| Sketch::fit(&self.dense, sketch::RANK)),
+            lexical,
+            views,
+            rerank: self.rerank.prepare_new(),
+            maxima: MaximaUpdate::Raised {
+                place,
+                views: view_maxima,
+                structural,
+            },
+        }
+    }
+
+    /// Every place's weights under the idf of the places as they are now (see
+    /// [`prepare_refresh`](Self::prepare_refresh)).
+    pub fn prepare_full_refresh(&self) -> Refresh {
         let sketch = self
             .sketch
             .stale(self.dense.len())
@@ -583,11 +725,13 @@ impl Engine {
             generation: self.generation,
             changes: self.changes,
             slots: self.metas.len(),
+            live: self.metas.len() - self.tombstones,
+            base: None,
             sketch,
             lexical,
             views,
             rerank: self.rerank.prepare(),
-            maxima,
+            maxima: MaximaUpdate::Rebuilt(maxima),
         }
     }
 
@@ -596,9 +740,39 @@ impl Engine {
     /// caller frees them outside its lock. Returns false, changing nothing, for a refresh
     /// prepared before a compaction or older than the one in use. Writes since it was
     /// prepared stay pending: [`needs_refresh`](Self::needs_refresh) says so.
+    /// An incremental refresh is also refused unless it was prepared on the weights in use.
     pub fn apply_refresh(&mut self, refresh: &mut Refresh) -> bool {
         if refresh.generation != self.generation || refresh.changes < self.refreshed {
             return false;
+        }
+        if refresh
+            .base
+            .is_some_and(|base| base != (self.refreshed, self.visible))
+        {
+            return false;
+        }
+        match &mut refresh.maxima {
+            MaximaUpdate::Rebuilt(maxima) => {
+                std::mem::swap(&mut self.maxima, maxima);
+                self.full_changes = refresh.changes;
+                self.full_live = refresh.live;
+            }
+            MaximaUpdate::Raised {
+                place,
+                views,
+                structural,
+            } => {
+                self.maxima.place.put(place);
+                if self.maxima.views.len() < views.len() {
+                    self.maxima
+                        .views
+                        .resize_with(views.len(), TermMaxima::default);
+                }
+                for (maxima, raised) in self.maxima.views.iter_mut().zip(views) {
+                    maxima.put(raised);
+                }
+                self.maxima.structural.put(structural);
+            }
         }
         if let Some(sketch) = refresh.sketch.as_mut() {
             for slot in sketch.fitted_on()..self.dense.len() {
@@ -609,7 +783,6 @@ impl Engine {
         self.lexical.apply(&mut refresh.lexical);
         self.views.apply(&mut refresh.views);
         self.rerank.apply(&mut refresh.rerank);
-        std::mem::swap(&mut self.maxima, &mut refresh.maxima);
         self.refreshed = refresh.changes;
         self.visible = refresh.slots;
         true

@@ -21,6 +21,8 @@
 //! 100k synthetic places held only a third of its 200 copies), while leaders are far apart.
 //! Online inserts are assigned the same way; compaction forms the groups afresh.
 
+use std::collections::HashMap;
+
 use hnsw_rs::prelude::Hnsw;
 
 use super::dense::{DenseIndex, HnswConfig, UnitDot, new_hnsw};
@@ -168,9 +170,13 @@ fn angle(cos: f32) -> f64 {
 }
 
 /// Per term (in an index's own term numbering), the largest weight each group's members have:
-/// `(group, max)` pairs, maxima rounded up to `f32`.
+/// `(group, max)` pairs in group order, maxima rounded up to `f32`.
 #[derive(Debug, Clone, Default)]
 pub struct TermMaxima(Vec<Vec<(u32, f32)>>);
+
+/// Term maxima lists raised for new weights ([`TermMaxima::raised`]): `(term, list)`.
+#[derive(Debug, Default)]
+pub struct RaisedMaxima(Vec<(u32, Vec<(u32, f32)>)>);
 
 impl TermMaxima {
     /// From an index's postings (`(slot, weight)` per term, weights ≥ 0).
@@ -195,6 +201,8 @@ impl TermMaxima {
                         w,
                     );
                 }
+                // Group order, as `from_rows` makes them: `raise_row` searches it.
+                out.sort_unstable_by_key(|&(g, _)| g);
                 out.shrink_to_fit();
                 out
             })
@@ -230,6 +238,48 @@ impl TermMaxima {
             list.shrink_to_fit();
         }
         Self(lists)
+    }
+
+    /// The lists of the terms `rows` reach, raised to the rows' weights for the rows'
+    /// groups (`(group, row)`, a row's terms once each, weights ≥ 0): the maxima with those
+    /// members' weights added, computed from a shared borrow and put in use by
+    /// [`put`](Self::put). Maxima never come down (those of removed members or replaced
+    /// weights stay until the next rebuild), which keeps them upper bounds.
+    pub fn raised<'r, W: Copy + Into<f64> + 'r>(
+        &self,
+        rows: impl IntoIterator<Item = (usize, &'r [(u32, W)])>,
+    ) -> RaisedMaxima {
+        let mut at: HashMap<u32, usize> = HashMap::new();
+        let mut lists: Vec<(u32, Vec<(u32, f32)>)> = Vec::new();
+        for (group, row) in rows {
+            let group = group as u32;
+            for &(term, w) in row {
+                let i = *at.entry(term).or_insert_with(|| {
+                    let list = self.0.get(term as usize).cloned().unwrap_or_default();
+                    lists.push((term, list));
+                    lists.len() - 1
+                });
+                let list = &mut lists[i].1;
+                let w = round_up(w.into());
+                match list.binary_search_by_key(&group, |&(g, _)| g) {
+                    Ok(j) => list[j].1 = list[j].1.max(w),
+                    Err(j) => list.insert(j, (group, w)),
+                }
+            }
+        }
+        RaisedMaxima(lists)
+    }
+
+    /// Puts [`raised`](Self::raised) lists in use (moves only), leaving the replaced ones in
+    /// `raised` to be freed outside any lock.
+    pub fn put(&mut self, raised: &mut RaisedMaxima) {
+        for (term, list) in &mut raised.0 {
+            let t = *term as usize;
+            if self.0.len() <= t {
+                self.0.resize_with(t + 1, Vec::new);
+            }
+            std::mem::swap(&mut self.0[t], list);
+        }
     }
 
     /// Adds `weight` times the term's maxima to `bounds` (one entry per group); returns how
@@ -409,10 +459,18 @@ mod tests {
         ];
         let from_rows = TermMaxima::from_rows(3, &groups, |s| rows[s].as_slice());
         for t in 0..3 {
-            let mut lists = [maxima.0[t].clone(), from_rows.0[t].clone()];
-            lists.iter_mut().for_each(|l| l.sort_by_key(|&(g, _)| g));
-            assert_eq!(lists[0], lists[1], "term {t}");
+            assert_eq!(maxima.0[t], from_rows.0[t], "term {t}, both in group order");
         }
+        // A member's row raised into the maxima gives what a rebuild over all rows gives;
+        // a term beyond those known grows the lists.
+        let mut raised = from_rows.clone();
+        let late = [(1u32, 0.9f64), (3, 0.2)];
+        let mut lists = raised.raised([(groups.group_of(1).expect("assigned"), &late[..])]);
+        raised.put(&mut lists);
+        let mut all = rows.clone();
+        all[1].extend_from_slice(&late);
+        let rebuilt = TermMaxima::from_rows(4, &groups, |s| all[s].as_slice());
+        assert_eq!(raised.0, rebuilt.0);
         let mut bounds = vec![0.0; groups.len()];
         assert_eq!(maxima.add(0, 2.0, &mut bounds), 2);
         assert_eq!(maxima.add(1, 1.0, &mut bounds), 1);

@@ -173,6 +173,16 @@ pub struct LexicalIndex {
     /// computed ([`LexicalIndex::prepare`]).
     version: u64,
     refreshed: u64,
+    /// Slots removed since the weights in use were prepared: the next weights applied clear
+    /// their rows (a [`LexicalIndex::prepare_new`] leaves the older rows as they were).
+    removed: Vec<u32>,
+    /// The slots the last full refresh weighed ([`LexicalIndex::prepare`]): incremental
+    /// ones ([`LexicalIndex::prepare_new`]) re-weigh the slots from here on only.
+    full_from: usize,
+    /// Lean indexes after an incremental refresh: the idf of the last full one, which the
+    /// norms of slots `..full_from` were computed with and their scores use (empty when it
+    /// is `idf`).
+    doc_idf: Vec<f64>,
 }
 
 /// An index's idf and document weights computed from a shared borrow
@@ -182,15 +192,28 @@ pub struct LexicalIndex {
 pub struct LexicalWeights {
     version: u64,
     idf: Vec<f64>,
+    /// The first slot `weights` and `norms` hold: 0 when every document was weighed, else
+    /// only the documents from there on ([`LexicalIndex::prepare_new`]).
+    from: usize,
+    /// The documents' count when they were prepared: `weights` or `norms` hold the slots
+    /// `from..to`.
+    to: usize,
     weights: Vec<Vec<(u32, f64)>>,
     norms: Vec<f64>,
 }
 
 impl LexicalWeights {
     /// The document's `(term id, weight)` row, as [`LexicalIndex::weights`] will give it
-    /// once applied.
+    /// once applied (empty for a slot these weights do not cover).
     pub fn row(&self, slot: usize) -> &[(u32, f64)] {
-        self.weights.get(slot).map_or(&[], Vec::as_slice)
+        slot.checked_sub(self.from)
+            .and_then(|i| self.weights.get(i))
+            .map_or(&[], Vec::as_slice)
+    }
+
+    /// The slots these weights cover (from 0 for a full refresh).
+    pub fn slots(&self) -> std::ops::Range<usize> {
+        self.from..self.to
     }
 }
 
@@ -254,6 +277,7 @@ impl LexicalIndex {
         *doc = Doc::default();
         self.live_docs -= 1;
         self.version += 1;
+        self.removed.push(slot as u32);
     }
 
     /// Whether documents changed since the weights in use were computed.
@@ -277,15 +301,37 @@ impl LexicalIndex {
     /// The idf and document weights of the documents as they are now, from a shared borrow.
     pub fn prepare(&self) -> LexicalWeights {
         let n = self.live_docs as f64;
-        let idf: Vec<f64> = self
-            .df
-            .iter()
-            .map(|&df| ((1.0 + n) / (1.0 + f64::from(df))).ln() + 1.0)
-            .collect();
+        let idf: Vec<f64> = self.df.iter().map(|&df| idf_of(n, df)).collect();
+        self.weigh_from(idf, 0)
+    }
+
+    /// The idf of the documents as they are now, and the weights of the documents inserted
+    /// since the last full refresh ([`prepare`](Self::prepare)) only: O(terms + documents
+    /// since), for an index whose documents changed by a small share since (the engine's
+    /// [`prepare_refresh`](crate::search::Engine::prepare_refresh) decides when). Queries
+    /// and those documents are weighed under the new idf; the older documents keep the
+    /// weights of the last full refresh (each side stays a unit vector, so a score stays a
+    /// cosine).
+    pub fn prepare_new(&self) -> LexicalWeights {
+        let n = self.live_docs as f64;
+        let idf: Vec<f64> = self.df.iter().map(|&df| idf_of(n, df)).collect();
+        self.weigh_from(idf, self.full_from.min(self.docs.len()))
+    }
+
+    /// The slots the weights in use cover: documents inserted since score 0.
+    pub fn covered(&self) -> usize {
+        if self.lean {
+            self.norms.len()
+        } else {
+            self.weights.len()
+        }
+    }
+
+    fn weigh_from(&self, idf: Vec<f64>, from: usize) -> LexicalWeights {
         let sublinear = self.options.sublinear_tf;
+        let docs = &self.docs[from..];
         let (weights, norms) = if self.lean {
-            let norms = self
-                .docs
+            let norms = docs
                 .iter()
                 .map(|d| {
                     d.counts()
@@ -296,8 +342,7 @@ impl LexicalIndex {
                 .collect();
             (Vec::new(), norms)
         } else {
-            let weights = self
-                .docs
+            let weights = docs
                 .iter()
                 .map(|doc| weigh(doc.counts(), &idf, sublinear))
                 .collect();
@@ -306,6 +351,8 @@ impl LexicalIndex {
         LexicalWeights {
             version: self.version,
             idf,
+            from,
+            to: self.docs.len(),
             weights,
             norms,
         }
@@ -315,11 +362,46 @@ impl LexicalIndex {
     /// `weights` (to be freed by the caller, outside any lock). Documents inserted after they
     /// were prepared score 0 until the next refresh, and the engine keeps them and removed
     /// documents out of its results.
+    ///
+    /// Weights from [`prepare_new`](Self::prepare_new) replace the rows from their first
+    /// slot on and keep the older ones; rows of documents removed since the last weights were
+    /// applied are cleared either way.
     pub fn apply(&mut self, weights: &mut LexicalWeights) {
         std::mem::swap(&mut self.refreshed, &mut weights.version);
-        std::mem::swap(&mut self.idf, &mut weights.idf);
-        std::mem::swap(&mut self.weights, &mut weights.weights);
-        std::mem::swap(&mut self.norms, &mut weights.norms);
+        if weights.from == 0 {
+            std::mem::swap(&mut self.idf, &mut weights.idf);
+            std::mem::swap(&mut self.weights, &mut weights.weights);
+            std::mem::swap(&mut self.norms, &mut weights.norms);
+            self.doc_idf = Vec::new();
+            self.full_from = weights.to;
+        } else {
+            if self.lean && self.doc_idf.is_empty() {
+                // The older documents' norms were computed with it.
+                self.doc_idf = std::mem::replace(&mut self.idf, std::mem::take(&mut weights.idf));
+            } else {
+                std::mem::swap(&mut self.idf, &mut weights.idf);
+            }
+            if self.lean {
+                self.norms.truncate(weights.from);
+                self.norms.append(&mut weights.norms);
+            } else {
+                // The replaced rows go back with the weights, to be freed outside the lock.
+                let mut replaced = self.weights.split_off(weights.from.min(self.weights.len()));
+                self.weights.resize_with(weights.from, Vec::new);
+                self.weights.append(&mut weights.weights);
+                std::mem::swap(&mut weights.weights, &mut replaced);
+            }
+        }
+        for slot in self.removed.drain(..) {
+            let slot = slot as usize;
+            if let Some(row) = self.weights.get_mut(slot) {
+                // Kept for the caller to free outside the lock, with the replaced weights.
+                weights.weights.push(std::mem::take(row));
+            }
+            if let Some(norm) = self.norms.get_mut(slot) {
+                *norm = 0.0;
+            }
+        }
     }
 
     /// The query's weighted vector under the current idf; unknown terms are ignored, as
@@ -369,12 +451,18 @@ impl LexicalIndex {
         if norm == 0.0 {
             return 0.0;
         }
+        // The idf the document's norm was computed with (see `doc_idf`).
+        let idf = if slot < self.full_from && !self.doc_idf.is_empty() {
+            &self.doc_idf
+        } else {
+            &self.idf
+        };
         let sublinear = self.options.sublinear_tf;
         let mut sum = 0.0;
         for (id, count) in doc.counts() {
             let q = table.get(u64::from(id));
             if q != 0.0 {
-                sum += q * tf(count, sublinear) * self.idf[id as usize];
+                sum += q * tf(count, sublinear) * idf.get(id as usize).copied().unwrap_or(0.0);
             }
         }
         sum / norm
@@ -428,6 +516,11 @@ impl LexicalIndex {
     }
 }
 
+/// scikit-learn's smooth idf of a term in `df` of `n` documents.
+fn idf_of(n: f64, df: u32) -> f64 {
+    ((1.0 + n) / (1.0 + f64::from(df))).ln() + 1.0
+}
+
 fn tf(count: u32, sublinear: bool) -> f64 {
     if !sublinear {
         return f64::from(count);
@@ -472,6 +565,85 @@ mod tests {
         }
         ix.refresh();
         ix
+    }
+
+    /// `query` · `row`, both sorted by term id.
+    fn dot(query: &LexicalQuery, row: &[(u32, f64)]) -> f64 {
+        let q: HashMap<u32, f64> = query.entries().iter().copied().collect();
+        row.iter()
+            .map(|(id, w)| q.get(id).unwrap_or(&0.0) * w)
+            .sum()
+    }
+
+    #[test]
+    fn an_incremental_refresh_weighs_new_documents_and_keeps_the_older_ones() {
+        let options = TfidfOptions::default();
+        for lean in [false, true] {
+            let mut ix = if lean {
+                LexicalIndex::lean(options)
+            } else {
+                LexicalIndex::new(options)
+            };
+            for (slot, d) in ["red church", "gas station", "red gas pump"]
+                .iter()
+                .enumerate()
+            {
+                ix.insert(slot, &TermCounts::from_text(d, &options));
+            }
+            ix.refresh();
+            let old_idf = ix.idf.clone();
+            let old_rows: Vec<_> = (0..3)
+                .map(|s| weigh(ix.docs[s].counts(), &old_idf, options.sublinear_tf))
+                .collect();
+            ix.insert(3, &TermCounts::from_text("red lighthouse", &options));
+            ix.remove(1);
+            let mut weights = ix.prepare_new();
+            assert_eq!(weights.slots(), 3..4, "lean {lean}: the new document only");
+            ix.apply(&mut weights);
+            assert!(!ix.is_dirty());
+            assert_eq!(ix.covered(), 4);
+            assert!(ix.idf.len() > old_idf.len(), "new terms get an idf");
+            for id in 0..ix.idf.len() {
+                assert_eq!(
+                    ix.idf[id],
+                    idf_of(3.0, ix.df[id]),
+                    "of the 3 live documents"
+                );
+            }
+            let q = ix.query(&TermCounts::from_text("red church gas", &options));
+            for slot in [0, 2] {
+                let expected = dot(&q, &old_rows[slot]);
+                assert!(
+                    (ix.score(&q, slot) - expected).abs() < 1e-12,
+                    "lean {lean}: slot {slot} keeps its weights of the last full refresh"
+                );
+            }
+            assert_eq!(ix.score(&q, 1), 0.0, "the removed document");
+            let new_row = weigh(ix.docs[3].counts(), &ix.idf, options.sublinear_tf);
+            let q = ix.query(&TermCounts::from_text("red lighthouse", &options));
+            assert!((ix.score(&q, 3) - dot(&q, &new_row)).abs() < 1e-12);
+            assert!((ix.score(&q, 3) - 1.0).abs() < 1e-12, "under the new idf");
+            if lean {
+                assert_eq!(ix.doc_idf, old_idf);
+                assert_eq!(ix.norms[1], 0.0);
+            } else {
+                assert_eq!(ix.weights(3), new_row.as_slice());
+                assert!(ix.weights(1).is_empty());
+            }
+            // A second increment re-weighs the documents since the full refresh again; a
+            // full one puts every document under one idf.
+            ix.insert(4, &TermCounts::from_text("red pump", &options));
+            let mut weights = ix.prepare_new();
+            assert_eq!(weights.slots(), 3..5);
+            ix.apply(&mut weights);
+            let mut weights = ix.prepare();
+            assert_eq!(weights.slots(), 0..5);
+            ix.apply(&mut weights);
+            assert!(ix.doc_idf.is_empty());
+            let q = ix.query(&TermCounts::from_text("red church gas", &options));
+            let row = weigh(ix.docs[0].counts(), &ix.idf, options.sublinear_tf);
+            assert!((ix.score(&q, 0) - dot(&q, &row)).abs() < 1e-12);
+        }
     }
 
     #[test]

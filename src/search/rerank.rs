@@ -418,18 +418,21 @@ impl RerankIndex {
         self.chars.is_dirty() || self.words.is_dirty() || self.char_views.is_dirty()
     }
 
-    pub fn refresh(&mut self) {
-        self.chars.refresh();
-        self.words.refresh();
-        self.char_views.refresh();
-    }
-
     /// The indexes' weights as they would be refreshed now (see [`LexicalIndex::prepare`]).
     pub fn prepare(&self) -> RerankWeights {
         RerankWeights {
             chars: self.chars.prepare(),
             words: self.words.prepare(),
             char_views: self.char_views.prepare(),
+        }
+    }
+
+    /// The weights of the documents inserted since ([`LexicalIndex::prepare_new`]).
+    pub fn prepare_new(&self) -> RerankWeights {
+        RerankWeights {
+            chars: self.chars.prepare_new(),
+            words: self.words.prepare_new(),
+            char_views: self.char_views.prepare_new(),
         }
     }
 

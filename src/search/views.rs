@@ -147,6 +147,15 @@ impl ViewIndex {
         self.positions.iter().map(LexicalIndex::prepare).collect()
     }
 
+    /// Per position, the weights of its documents inserted since
+    /// ([`LexicalIndex::prepare_new`]).
+    pub fn prepare_new(&self) -> Vec<LexicalWeights> {
+        self.positions
+            .iter()
+            .map(LexicalIndex::prepare_new)
+            .collect()
+    }
+
     /// Puts [`prepare`](Self::prepare)'s weights in use; a position added since keeps none.
     pub fn apply(&mut self, weights: &mut [LexicalWeights]) {
         for (p, w) in self.positions.iter_mut().zip(weights) {

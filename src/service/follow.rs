@@ -185,6 +185,7 @@ impl Service {
         {
             self.compact_soon(ratio);
         }
+        self.settle_soon();
         for (id, embedding) in stored {
             self.store.put_embedding(id, &model_id, &embedding).await?;
         }

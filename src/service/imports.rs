@@ -352,8 +352,9 @@ impl Service {
                 return Ok(Ended::LeaseLost);
             }
         }
-        // A succeeded job's places are all searchable.
-        self.cpu_in(Lane::Background, |s| s.refresh_index()).await?;
+        // A succeeded job's places are all searchable, scored as a fresh build on the
+        // places would score them.
+        self.cpu_in(Lane::Background, |s| s.settle_index()).await?;
         let now = self
             .store
             .set_job_status(id, JobStatus::Succeeded, None)
@@ -463,6 +464,8 @@ impl Service {
             })
             .await?;
         self.refresh_within(IMPORT_REFRESH_WITHIN).await?;
+        // An import that stops short of its end is still settled once writes pause.
+        self.settle_soon();
         // Re-imported places leave their earlier versions behind as tombstones.
         self.compact_soon(tombstones);
         metrics::counter!("t2g_import_lines_total", "outcome" => "ok").increment(rows.len() as u64);

@@ -54,6 +54,8 @@ pub struct Loaded {
     last_refresh: std::sync::Mutex<std::time::Instant>,
     /// Whether a refresh is scheduled ([`Service::refresh_within`]).
     refresh_scheduled: std::sync::atomic::AtomicBool,
+    /// Whether a full refresh is scheduled ([`Service::settle_soon`]).
+    settle_scheduled: std::sync::atomic::AtomicBool,
 }
 
 impl Loaded {
@@ -212,6 +214,7 @@ impl Service {
                 refreshing: std::sync::Mutex::new(()),
                 last_refresh: std::sync::Mutex::new(std::time::Instant::now()),
                 refresh_scheduled: std::sync::atomic::AtomicBool::new(false),
+                settle_scheduled: std::sync::atomic::AtomicBool::new(false),
             })
             .is_err()
         {

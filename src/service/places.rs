@@ -22,6 +22,10 @@ pub const DEFAULT_TRAVERSAL: &str = "default";
 /// streams its weights for several graphs at once.
 pub const EMBED_JOB_PLACES: usize = 8;
 
+/// How long the index must go without a refresh before [`Service::settle_soon`] brings its
+/// idf level with the writes.
+pub const SETTLE_AFTER: std::time::Duration = std::time::Duration::from_secs(2);
+
 /// A place's graphs, built from its frames, before embedding.
 pub struct BuiltPlace {
     pub traversal: String,
@@ -219,6 +223,7 @@ impl Service {
                 .cpu_in(Lane::Interactive, move |s| s.index_place(id, &prepared))
                 .await?;
             self.compact_soon(tombstones);
+            self.settle_soon();
         }
         let mut out = place_out(stored)?;
         out.outcome = Some(
@@ -247,10 +252,25 @@ impl Service {
     /// Makes the index's writes searchable: the derived weights (idf, the groups' term
     /// maxima, the sketch) are computed under a read hold, beside the queries, and put in use
     /// in one short write hold (timed in `t2g_index_refresh_seconds` and
-    /// `t2g_index_refresh_hold_seconds`). One refresh runs at a time; a writer that comes
-    /// while another refreshes waits for it, and then refreshes what came since, if anything.
-    /// Blocking: call it on the CPU pool.
+    /// `t2g_index_refresh_hold_seconds`, counted by kind in `t2g_index_refreshes_total`).
+    /// One refresh runs at a time; a writer that comes while another refreshes waits for it,
+    /// and then refreshes what came since, if anything. Past 1024 places, a refresh after a
+    /// few writes weighs only the places written since ([`Engine::prepare_refresh`]);
+    /// [`settle_index`](Self::settle_index) brings the rest level. Blocking: call it on the
+    /// CPU pool.
     pub fn refresh_index(&self) -> Result<(), ServiceError> {
+        self.refresh_index_as(false)
+    }
+
+    /// [`refresh_index`](Self::refresh_index), always a full refresh ([`Engine::settle`]):
+    /// afterwards the index scores as a fresh build on its places does. Imports settle it
+    /// before they are marked succeeded; other writes schedule it
+    /// ([`settle_soon`](Self::settle_soon)).
+    pub fn settle_index(&self) -> Result<(), ServiceError> {
+        self.refresh_index_as(true)
+    }
+
+    fn refresh_index_as(&self, full: bool) -> Result<(), ServiceError> {
         let loaded = self.loaded()?;
         let poisoned = || ServiceError::Internal("index lock poisoned".into());
         let _one = loaded.refreshing.lock().map_err(|_| poisoned())?;
@@ -260,10 +280,18 @@ impl Service {
             let started = Instant::now();
             let mut prepared = {
                 let engine = loaded.engine.read().map_err(|_| poisoned())?;
-                if !engine.needs_refresh() {
+                if full && engine.needs_settle() {
+                    engine.prepare_full_refresh()
+                } else if !full && engine.needs_refresh() {
+                    engine.prepare_refresh()
+                } else {
                     return Ok(());
                 }
-                engine.prepare_refresh()
+            };
+            let kind = if prepared.is_full() {
+                "full"
+            } else {
+                "incremental"
             };
             let held = Instant::now();
             let applied = loaded
@@ -281,6 +309,7 @@ impl Service {
                 metrics::histogram!("t2g_index_refresh_seconds")
                     .record(started.elapsed().as_secs_f64());
                 metrics::histogram!("t2g_index_refresh_hold_seconds").record(held.as_secs_f64());
+                metrics::counter!("t2g_index_refreshes_total", "kind" => kind).increment(1);
                 return Ok(());
             }
         }
@@ -325,6 +354,44 @@ impl Service {
         Ok(())
     }
 
+    /// Schedules [`settle_index`](Self::settle_index) for when the writes pause:
+    /// [`SETTLE_AFTER`] after the last refresh (one scheduled at a time). An incremental
+    /// refresh leaves the idf of the older terms behind the writes (by at most 1/32 of the
+    /// places); a quiet index is brought level.
+    pub fn settle_soon(self: &Arc<Self>) {
+        let Ok(loaded) = self.loaded() else {
+            return;
+        };
+        if loaded
+            .settle_scheduled
+            .swap(true, std::sync::atomic::Ordering::SeqCst)
+        {
+            return;
+        }
+        let this = self.clone();
+        tokio::spawn(async move {
+            loop {
+                tokio::time::sleep(SETTLE_AFTER).await;
+                let Ok(loaded) = this.loaded() else {
+                    return;
+                };
+                let quiet = loaded
+                    .last_refresh
+                    .lock()
+                    .map_or(true, |last| last.elapsed() >= SETTLE_AFTER);
+                if quiet {
+                    loaded
+                        .settle_scheduled
+                        .store(false, std::sync::atomic::Ordering::SeqCst);
+                    break;
+                }
+            }
+            if let Err(e) = this.cpu_in(Lane::Background, |s| s.settle_index()).await {
+                tracing::warn!(error = %e, "settling the index failed; the next write retries it");
+            }
+        });
+    }
+
     fn indexed(&self, id: i64) -> bool {
         self.loaded()
             .ok()
@@ -367,6 +434,7 @@ impl Service {
             })
             .await?;
         self.compact_soon(tombstones);
+        self.settle_soon();
         Ok(())
     }
 
