@@ -179,10 +179,9 @@ pub struct LexicalIndex {
     /// The slots the last full refresh weighed ([`LexicalIndex::prepare`]): incremental
     /// ones ([`LexicalIndex::prepare_new`]) re-weigh the slots from here on only.
     full_from: usize,
-    /// Lean indexes after an incremental refresh: the idf of the last full one, which the
-    /// norms of slots `..full_from` were computed with and their scores use (empty when it
-    /// is `idf`).
-    doc_idf: Vec<f64>,
+    /// The terms the last full refresh knew: incremental refreshes keep their idf, so that
+    /// the older documents' weights and the queries' stay one model.
+    full_terms: usize,
 }
 
 /// An index's idf and document weights computed from a shared borrow
@@ -198,6 +197,8 @@ pub struct LexicalWeights {
     /// The documents' count when they were prepared: `weights` or `norms` hold the slots
     /// `from..to`.
     to: usize,
+    /// The terms known when they were prepared.
+    terms: usize,
     weights: Vec<Vec<(u32, f64)>>,
     norms: Vec<f64>,
 }
@@ -305,16 +306,20 @@ impl LexicalIndex {
         self.weigh_from(idf, 0)
     }
 
-    /// The idf of the documents as they are now, and the weights of the documents inserted
-    /// since the last full refresh ([`prepare`](Self::prepare)) only: O(terms + documents
-    /// since), for an index whose documents changed by a small share since (the engine's
-    /// [`prepare_refresh`](crate::search::Engine::prepare_refresh) decides when). Queries
-    /// and those documents are weighed under the new idf; the older documents keep the
-    /// weights of the last full refresh (each side stays a unit vector, so a score stays a
-    /// cosine).
+    /// The weights of the documents inserted since the last full refresh
+    /// ([`prepare`](Self::prepare)) only: O(documents since), for an index whose documents
+    /// changed by a small share since (the engine's
+    /// [`prepare_refresh`](crate::search::Engine::prepare_refresh) decides when). The terms
+    /// that refresh knew keep its idf, so the older documents keep their weights; terms
+    /// first seen since (which only the re-weighed documents hold) get the idf of the
+    /// documents as they are now. Queries, older and newer documents are then weighed by
+    /// one idf, behind the writes since the full refresh for the older terms only.
     pub fn prepare_new(&self) -> LexicalWeights {
         let n = self.live_docs as f64;
-        let idf: Vec<f64> = self.df.iter().map(|&df| idf_of(n, df)).collect();
+        let known = self.full_terms.min(self.idf.len()).min(self.df.len());
+        let mut idf = Vec::with_capacity(self.df.len());
+        idf.extend_from_slice(&self.idf[..known]);
+        idf.extend(self.df[known..].iter().map(|&df| idf_of(n, df)));
         self.weigh_from(idf, self.full_from.min(self.docs.len()))
     }
 
@@ -353,6 +358,7 @@ impl LexicalIndex {
             idf,
             from,
             to: self.docs.len(),
+            terms: self.df.len(),
             weights,
             norms,
         }
@@ -372,15 +378,10 @@ impl LexicalIndex {
             std::mem::swap(&mut self.idf, &mut weights.idf);
             std::mem::swap(&mut self.weights, &mut weights.weights);
             std::mem::swap(&mut self.norms, &mut weights.norms);
-            self.doc_idf = Vec::new();
             self.full_from = weights.to;
+            self.full_terms = weights.terms;
         } else {
-            if self.lean && self.doc_idf.is_empty() {
-                // The older documents' norms were computed with it.
-                self.doc_idf = std::mem::replace(&mut self.idf, std::mem::take(&mut weights.idf));
-            } else {
-                std::mem::swap(&mut self.idf, &mut weights.idf);
-            }
+            std::mem::swap(&mut self.idf, &mut weights.idf);
             if self.lean {
                 self.norms.truncate(weights.from);
                 self.norms.append(&mut weights.norms);
@@ -451,12 +452,7 @@ impl LexicalIndex {
         if norm == 0.0 {
             return 0.0;
         }
-        // The idf the document's norm was computed with (see `doc_idf`).
-        let idf = if slot < self.full_from && !self.doc_idf.is_empty() {
-            &self.doc_idf
-        } else {
-            &self.idf
-        };
+        let idf = &self.idf;
         let sublinear = self.options.sublinear_tf;
         let mut sum = 0.0;
         for (id, count) in doc.counts() {
@@ -602,8 +598,13 @@ mod tests {
             ix.apply(&mut weights);
             assert!(!ix.is_dirty());
             assert_eq!(ix.covered(), 4);
+            assert_eq!(
+                &ix.idf[..old_idf.len()],
+                &old_idf[..],
+                "the older terms keep theirs"
+            );
             assert!(ix.idf.len() > old_idf.len(), "new terms get an idf");
-            for id in 0..ix.idf.len() {
+            for id in old_idf.len()..ix.idf.len() {
                 assert_eq!(
                     ix.idf[id],
                     idf_of(3.0, ix.df[id]),
@@ -622,24 +623,26 @@ mod tests {
             let new_row = weigh(ix.docs[3].counts(), &ix.idf, options.sublinear_tf);
             let q = ix.query(&TermCounts::from_text("red lighthouse", &options));
             assert!((ix.score(&q, 3) - dot(&q, &new_row)).abs() < 1e-12);
-            assert!((ix.score(&q, 3) - 1.0).abs() < 1e-12, "under the new idf");
+            assert!((ix.score(&q, 3) - 1.0).abs() < 1e-12);
             if lean {
-                assert_eq!(ix.doc_idf, old_idf);
                 assert_eq!(ix.norms[1], 0.0);
             } else {
                 assert_eq!(ix.weights(3), new_row.as_slice());
                 assert!(ix.weights(1).is_empty());
             }
-            // A second increment re-weighs the documents since the full refresh again; a
-            // full one puts every document under one idf.
-            ix.insert(4, &TermCounts::from_text("red pump", &options));
+            // A second increment re-weighs the documents since the full refresh again, the
+            // new terms under their idf as of now; a full one re-weighs every document.
+            let lighthouse = ix.terms["lighthouse"] as usize;
+            ix.insert(4, &TermCounts::from_text("lighthouse pump", &options));
             let mut weights = ix.prepare_new();
             assert_eq!(weights.slots(), 3..5);
             ix.apply(&mut weights);
+            assert_eq!(ix.idf[lighthouse], idf_of(4.0, 2));
+            assert_eq!(&ix.idf[..old_idf.len()], &old_idf[..]);
             let mut weights = ix.prepare();
             assert_eq!(weights.slots(), 0..5);
             ix.apply(&mut weights);
-            assert!(ix.doc_idf.is_empty());
+            assert_eq!(ix.full_terms, ix.df.len());
             let q = ix.query(&TermCounts::from_text("red church gas", &options));
             let row = weigh(ix.docs[0].counts(), &ix.idf, options.sublinear_tf);
             assert!((ix.score(&q, 0) - dot(&q, &row)).abs() < 1e-12);
