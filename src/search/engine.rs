@@ -686,10 +686,7 @@ impl Engine {
             slots: self.metas.len(),
             live: self.metas.len() - self.tombstones,
             base: Some((self.refreshed, self.visible)),
-            sketch: self
-                .sketch
-                .stale(self.dense.len())
-                .then(|| Sketch::fit(&self.dense, sketch::RANK)),
+            sketch: self.refitted_sketch(),
             lexical,
             views,
             rerank: self.rerank.prepare_new(),
@@ -701,13 +698,17 @@ impl Engine {
         }
     }
 
+    /// A sketch fitted anew when the index doubled since the last fit (either refresh).
+    fn refitted_sketch(&self) -> Option<Sketch> {
+        self.sketch
+            .stale(self.dense.len())
+            .then(|| Sketch::fit(&self.dense, sketch::RANK))
+    }
+
     /// Every place's weights under the idf of the places as they are now (see
     /// [`prepare_refresh`](Self::prepare_refresh)).
     pub fn prepare_full_refresh(&self) -> Refresh {
-        let sketch = self
-            .sketch
-            .stale(self.dense.len())
-            .then(|| Sketch::fit(&self.dense, sketch::RANK));
+        let sketch = self.refitted_sketch();
         let lexical = self.lexical.prepare();
         let views = self.views.prepare();
         let maxima = Maxima {

@@ -201,7 +201,7 @@ impl TermMaxima {
                         w,
                     );
                 }
-                // Group order, as `from_rows` makes them: `raise_row` searches it.
+                // Group order, as `from_rows` makes them: `raised` searches it.
                 out.sort_unstable_by_key(|&(g, _)| g);
                 out.shrink_to_fit();
                 out

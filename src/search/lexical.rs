@@ -2,10 +2,11 @@
 //!
 //! The semantics are scikit-learn's `TfidfVectorizer` fitted on the places currently in the
 //! index (smooth idf, raw tf, L2-normalised rows; see [`crate::graph::tfidf`]), so a batch
-//! evaluation and the long-running service score the same database identically. Places come
-//! and go, which moves every idf: weights are recomputed lazily by
-//! [`LexicalIndex::refresh`] when the set of documents changed (O(total terms), tens of
-//! milliseconds at 100k places), never per insert.
+//! evaluation and the long-running service score the same database identically once the
+//! index is settled. Places come and go, which moves every idf: weights are recomputed by
+//! [`LexicalIndex::prepare`] (O(total terms of all documents), never per insert), or, after
+//! a small share of changes, for the documents since only ([`LexicalIndex::prepare_new`],
+//! the older terms keeping their idf until the next full recomputation).
 
 use std::collections::HashMap;
 
