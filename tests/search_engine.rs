@@ -864,6 +864,7 @@ fn test_ranker() -> t2g::search::rerank::RankerModel {
             weights: weights.clone(),
             scale: 30.0,
         },
+        frame: None,
         single: ShapeWeights {
             weights: weights.iter().rev().copied().collect(),
             scale: 20.0,
@@ -981,6 +982,53 @@ fn learned_ranking_scores_candidates_by_named_parts() {
             assert!((value("neighbours").unwrap() - neighbour).abs() < 1e-9);
         }
     }
+    // One camera frame compares with the places' first view (the `frame` weights); the same
+    // description sent as an operator's text has no position (the `single` weights).
+    let mut model = model;
+    model.frame = Some(t2g::search::rerank::ShapeWeights {
+        weights: (0..t2g::search::rerank::N_FEATURES)
+            .map(|i| 0.02 * (i + 1) as f64)
+            .collect(),
+        scale: 25.0,
+    });
+    for target in [5usize, 140, 277] {
+        let first = &views[target][..1];
+        let qe = w.embeddings[target].clone();
+        let camera = EngineQuery::new(&first[0], qe.clone(), 0.9, true).with_views(first);
+        let text = camera.clone().as_text();
+        let filter = SearchFilter::default();
+        let rank = |q: &EngineQuery| {
+            engine
+                .rank(
+                    q,
+                    10,
+                    SearchMode::Exact,
+                    &filter,
+                    Ranking::Learned,
+                    Some(&model),
+                    0,
+                )
+                .expect("rank")
+                .hits
+        };
+        let aligned = brute_force_views(&views, first);
+        for hit in rank(&camera) {
+            let r = hit.rank.as_ref().expect("learned parts");
+            assert_eq!(r.shape, t2g::search::rerank::Shape::Frame);
+            let value = |name: &str| r.parts.iter().find(|p| p.name == name).unwrap().value;
+            let slot = hit.meta.id as usize - 1;
+            assert!((value("views") - aligned[slot]).abs() < 1e-9);
+            assert_eq!(r.parts[0].weight, 0.02, "the frame weights");
+        }
+        for hit in rank(&text) {
+            let r = hit.rank.as_ref().expect("learned parts");
+            assert_eq!(r.shape, t2g::search::rerank::Shape::Single);
+            let value = |name: &str| r.parts.iter().find(|p| p.name == name).unwrap().value;
+            assert_eq!(value("views"), 0.0, "a text aligns with no view");
+            assert_eq!(value("char_views"), 0.0);
+        }
+    }
+
     // Without a model the learned ranking is refused; the fusions need none.
     let q = EngineQuery::new(&w.graphs[0], w.embeddings[0].clone(), 0.9, true);
     let filter = SearchFilter::default();

@@ -266,6 +266,27 @@ async fn import_query_explain_and_reimport() {
     assert_eq!(out["alpha"]["strategy"], "constant");
     assert!(out["timings"]["total_ms"].as_f64().expect("timing") > 0.0);
 
+    // The same words from a camera: one frame, the first of the capture order, gets the
+    // camera frame's weights, its view compared with the places' first views.
+    let (status, camera) = app
+        .post_json(
+            "/queries",
+            &json!({"frames": [{"description": "a bakery with a striped awning and a sign that says ROSA'S, next to a green street sign MAPLE AVE"}], "k": 5}),
+        )
+        .await;
+    assert_eq!(status, 200, "{camera}");
+    let first = &camera["candidates"][0];
+    assert_eq!(first["ranking"]["shape"], "frame", "{first}");
+    assert_eq!(first["key"], "small-2", "{camera}");
+    let part = |c: &serde_json::Value, name: &str| {
+        c["ranking"]["parts"]
+            .as_array()
+            .and_then(|p| p.iter().find(|p| p["name"] == name))
+            .and_then(|p| p["value"].as_f64())
+    };
+    assert!(part(first, "views").is_some_and(|v| v > 0.0), "{first}");
+    assert_eq!(part(top, "views"), Some(0.0), "a text aligns with no view");
+
     // The dashboard asks why.
     let match_id = top["match_id"].as_str().expect("match id");
     let (status, explanation) = app.get_json(&format!("/explain/{match_id}")).await;

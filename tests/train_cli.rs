@@ -118,7 +118,10 @@ fn trains_a_ranker_with_its_second_stage() {
     assert_eq!(model.candidates, 8);
     let refine = model.refine.as_ref().expect("a second stage");
     assert_eq!(refine.depth, 4);
-    for w in [&refine.views, &refine.single] {
+    // One weight vector per query shape: frames, one camera frame, text.
+    assert!(model.frame.is_some(), "camera-frame weights");
+    let frame = refine.frame.as_ref().expect("camera-frame second stage");
+    for w in [&refine.views, frame, &refine.single] {
         assert_eq!(w.weights.len(), N_REFINED);
         assert!(w.scale > 0.0 && w.weights.iter().all(|x| x.is_finite()));
     }
@@ -126,6 +129,7 @@ fn trains_a_ranker_with_its_second_stage() {
     for key in [
         "views l2=0.001",
         "single l2=0.01",
+        "frame l2=0.001",
         "views without the second stage",
     ] {
         assert!(
@@ -136,5 +140,10 @@ fn trains_a_ranker_with_its_second_stage() {
         );
     }
     assert!(model.training["refine"]["kept"]["views"].is_boolean());
+    assert!(model.training["refine"]["kept"]["frame"].is_boolean());
+    assert_eq!(
+        model.training["training_queries"]["frame"], 10,
+        "the fixture's first frames"
+    );
     assert!(out.path().join("selection.json").exists());
 }

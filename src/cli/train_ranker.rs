@@ -84,19 +84,15 @@ struct Split<'a> {
     evaluated: BTreeMap<String, usize>,
 }
 
-/// The query shapes trained and measured: all frames; each frame alone; all frames as one
-/// text; a short text.
+/// The query shapes trained and measured, as the service gets them: all frames (the `views`
+/// weights); the first frame alone, a camera's (`frame`); all frames as one text and a short
+/// text, an operator's (`single`). A later frame alone is none of these: the service takes
+/// a single frame as the first of the capture order, and a text as having no position.
 fn shapes(queries: &Side, builder: &PlaceBuilder) -> anyhow::Result<Vec<(String, Side)>> {
-    let views = queries
-        .records
-        .iter()
-        .map(|r| r.frames.len())
-        .max()
-        .unwrap_or(1);
-    let mut out = vec![("frames".to_owned(), queries.clone())];
-    for i in 0..views.min(4) {
-        out.push((format!("frame {}", i + 1), queries.frame(i, builder)?));
-    }
+    let mut out = vec![
+        ("frames".to_owned(), queries.clone()),
+        ("frame 1".to_owned(), queries.frame(0, builder)?),
+    ];
     out.push(("as text".to_owned(), queries.joined_text(builder)?));
     out.push(("short text".to_owned(), queries.short_text(builder)?));
     Ok(out)
@@ -322,7 +318,7 @@ pub fn run_train_ranker(args: TrainRankerArgs, config: &Config) -> anyhow::Resul
     }
     let mut chosen = BTreeMap::new();
     let mut table: BTreeMap<&str, Vec<SelectionRow>> = BTreeMap::new();
-    for shape in [Shape::Views, Shape::Single] {
+    for shape in Shape::ALL {
         let data = of_shape(&train, shape);
         let mut best: Option<(f64, f64, f64, [f64; FEATURES.len()])> = None;
         for &l2 in &args.l2 {
@@ -359,7 +355,7 @@ pub fn run_train_ranker(args: TrainRankerArgs, config: &Config) -> anyhow::Resul
     }
     let mut ablations = BTreeMap::new();
     if args.ablate {
-        for shape in [Shape::Views, Shape::Single] {
+        for shape in Shape::ALL {
             let data = of_shape(&train, shape);
             let l2 = chosen[&shape].1;
             for (j, feature) in FEATURES.iter().enumerate() {
@@ -393,7 +389,7 @@ pub fn run_train_ranker(args: TrainRankerArgs, config: &Config) -> anyhow::Resul
     let mut refine_weights = BTreeMap::new();
     let mut refine_table = BTreeMap::new();
     if args.refine_depth > 0 {
-        for shape in [Shape::Views, Shape::Single] {
+        for shape in Shape::ALL {
             let base = &chosen[&shape].0.weights;
             let train_sets = refined(&train, shape, base, args.refine_depth);
             let select_sets = refined(&select, shape, base, args.refine_depth);
@@ -443,10 +439,15 @@ pub fn run_train_ranker(args: TrainRankerArgs, config: &Config) -> anyhow::Resul
     let refine = (args.refine_depth > 0).then(|| Refine {
         depth: args.refine_depth,
         views: refine_weights[&Shape::Views].0.clone(),
+        frame: Some(refine_weights[&Shape::Frame].0.clone()),
         single: refine_weights[&Shape::Single].0.clone(),
     });
-    let (views, views_l2, ..) = chosen[&Shape::Views].clone();
-    let (single, single_l2, ..) = chosen[&Shape::Single].clone();
+    let per_shape = |value: &dyn Fn(Shape) -> serde_json::Value| {
+        Shape::ALL
+            .iter()
+            .map(|&s| (s.as_str(), value(s)))
+            .collect::<BTreeMap<_, _>>()
+    };
     let training = json!({
         "trainer": "t2g train-ranker",
         "version": env!("CARGO_PKG_VERSION"),
@@ -457,11 +458,8 @@ pub fn run_train_ranker(args: TrainRankerArgs, config: &Config) -> anyhow::Resul
         "select_database": file_entry(&args.select_database)?,
         "select_queries": args.select_queries.iter().map(|p| file_entry(p)).collect::<anyhow::Result<Vec<_>>>()?,
         "gat": file_entry(&args.model.join("model.safetensors"))?,
-        "l2": {"views": views_l2, "single": single_l2},
-        "selection_mean_recall": {
-            "views": {"r1": chosen[&Shape::Views].2, "r5": chosen[&Shape::Views].3},
-            "single": {"r1": chosen[&Shape::Single].2, "r5": chosen[&Shape::Single].3},
-        },
+        "l2": per_shape(&|s| json!(chosen[&s].1)),
+        "selection_mean_recall": per_shape(&|s| json!({"r1": chosen[&s].2, "r5": chosen[&s].3})),
         "ablations": ablations,
         "refine": {
             "depth": args.refine_depth,
@@ -469,16 +467,14 @@ pub fn run_train_ranker(args: TrainRankerArgs, config: &Config) -> anyhow::Resul
             "kept": refine_weights.iter().map(|(s, r)| (s.as_str(), r.4)).collect::<BTreeMap<_, _>>(),
             "l2": refine_weights.iter().map(|(s, r)| (s.as_str(), r.1)).collect::<BTreeMap<_, _>>(),
         },
-        "training_queries": {
-            "views": of_shape(&train, Shape::Views).len(),
-            "single": of_shape(&train, Shape::Single).len(),
-        },
+        "training_queries": per_shape(&|s| json!(of_shape(&train, s).len())),
     });
     let ranker = RankerModel {
         format: FORMAT,
         features: FEATURES.iter().map(|s| s.to_string()).collect(),
-        views,
-        single,
+        views: chosen[&Shape::Views].0.clone(),
+        frame: Some(chosen[&Shape::Frame].0.clone()),
+        single: chosen[&Shape::Single].0.clone(),
         candidates: args.candidates,
         neighbour_radius_m: radius,
         training,
@@ -494,7 +490,8 @@ pub fn run_train_ranker(args: TrainRankerArgs, config: &Config) -> anyhow::Resul
     let selection = args.out.join("selection.json");
     std::fs::write(&selection, serde_json::to_string_pretty(&table)? + "\n")
         .with_context(|| format!("cannot write {}", selection.display()))?;
-    for (name, w) in [("views", &ranker.views), ("single", &ranker.single)] {
+    for shape in Shape::ALL {
+        let (name, w) = (shape.as_str(), ranker.weights(shape));
         let parts: Vec<String> = FEATURES
             .iter()
             .zip(&w.weights)

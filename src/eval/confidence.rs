@@ -89,8 +89,9 @@ pub fn collect_samples(
         };
         exclude.sort_unstable();
         let alpha = strategy.choose(&stats(g)).alpha;
-        let query =
-            EngineQuery::new(g, e.clone(), alpha, config.kernel.labelled).with_views(frames);
+        let query = queries.query(
+            EngineQuery::new(g, e.clone(), alpha, config.kernel.labelled).with_views(frames),
+        );
         let ranked = serving.rank(
             &query,
             g,

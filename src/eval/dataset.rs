@@ -14,6 +14,10 @@ pub struct Side {
     pub graphs: Vec<SceneGraph>,
     /// Each place's frame graphs in input order (view-aligned matching).
     pub frame_graphs: Vec<Vec<SceneGraph>>,
+    /// The frames are camera frames from the first position of the capture order on, so
+    /// that frame `i` compares with the places' view `i`: false for texts, and for a single
+    /// frame taken from a later position.
+    pub positioned: bool,
 }
 
 impl Side {
@@ -33,7 +37,22 @@ impl Side {
             records,
             graphs,
             frame_graphs,
+            positioned: true,
         })
+    }
+
+    /// `query` as this side's queries are sent: positioned frames, or a text.
+    pub fn query(&self, query: crate::search::EngineQuery) -> crate::search::EngineQuery {
+        if self.positioned {
+            query
+        } else {
+            query.as_text()
+        }
+    }
+
+    fn unpositioned(mut self) -> Self {
+        self.positioned = false;
+        self
     }
 
     pub fn locations(&self) -> Vec<Location> {
@@ -59,7 +78,8 @@ impl Side {
     }
 
     /// The same places seen through one frame: frame `index` (or the last, for a place with
-    /// fewer).
+    /// fewer). Only the first frame keeps its position: a later one is sent as a description
+    /// of unknown position.
     pub fn frame(&self, index: usize, builder: &PlaceBuilder) -> anyhow::Result<Self> {
         let records = self
             .records
@@ -74,7 +94,12 @@ impl Side {
                 ..r.clone()
             })
             .collect();
-        Self::from_records(records, builder)
+        let side = Self::from_records(records, builder)?;
+        Ok(if index == 0 {
+            side
+        } else {
+            side.unpositioned()
+        })
     }
 
     /// The same places as one text each: every frame's description joined (what an operator
@@ -119,7 +144,7 @@ impl Side {
                 ..r.clone()
             })
             .collect();
-        Self::from_records(records, builder)
+        Ok(Self::from_records(records, builder)?.unpositioned())
     }
 
     /// The same places with their frames in reverse order.

@@ -201,8 +201,9 @@ pub fn run_queries(
     {
         let alpha = strategy.choose(&stats(g)).alpha;
         let started = Instant::now();
-        let query =
-            EngineQuery::new(g, e.clone(), alpha, config.kernel.labelled).with_views(frames);
+        let query = queries.query(
+            EngineQuery::new(g, e.clone(), alpha, config.kernel.labelled).with_views(frames),
+        );
         let ranked = serving.rank(&query, g, k, mode, &SearchFilter::default())?;
         run.search_ms.push(started.elapsed().as_secs_f64() * 1e3);
         run.rerank_ms.push(ranked.rerank_ms);

@@ -106,6 +106,9 @@ pub struct EngineQuery {
     pub rerank: RerankTerms,
     /// Per query frame, in capture order (view evidence needs at least two).
     pub views: ViewTerms,
+    /// The views are camera frames in capture order, so that query view `i` compares with
+    /// the places' view `i` (not an operator's text: see [`EngineQuery::as_text`]).
+    pub positioned: bool,
     pub alpha: f64,
     /// Score with the paper's two-term fusion (λ = 0, no views) whatever the configuration.
     pub paper: bool,
@@ -119,6 +122,7 @@ impl EngineQuery {
             terms: TermCounts::from_graph(graph, &lexical_options()),
             rerank: RerankTerms::of(graph),
             views: ViewTerms::default(),
+            positioned: false,
             alpha,
             paper: false,
         }
@@ -134,7 +138,20 @@ impl EngineQuery {
     pub fn with_views(mut self, frames: &[SceneGraph]) -> Self {
         self.views = ViewTerms::from_graphs(frames, &lexical_options());
         self.rerank = self.rerank.with_views(frames);
+        self.positioned = true;
         self
+    }
+
+    /// The query is an operator's text (or a description of unknown position), not a
+    /// camera frame: its one view aligns with no position of the places.
+    pub fn as_text(mut self) -> Self {
+        self.positioned = false;
+        self
+    }
+
+    /// Which of the learned ranking's weights the query gets.
+    pub fn shape(&self) -> crate::search::rerank::Shape {
+        crate::search::rerank::Shape::of(self.views.len(), self.positioned)
     }
 }
 

@@ -8,7 +8,7 @@
 //! | feature | what it measures |
 //! |---|---|
 //! | `lexical` | TF-IDF cosine of the merged graphs' node phrases (words, as the first stage) |
-//! | `views` | mean over query views `i` of the cosine with the place's view `i` (≥ 2 query frames) |
+//! | `views` | mean over query views `i` of the cosine with the place's view `i` (frames in capture order, one or more) |
 //! | `views_adjacent` | the same against the place's views `i − 1` and `i + 1` (cyclic): a query taken a few metres away sees some things one view over |
 //! | `views_best` | mean over query views of their best cosine with any of the place's views (what an operator's single description gets) |
 //! | `chars` | TF-IDF cosine of character 3–5-grams of the node phrases: robust to inflection and compounding |
@@ -19,8 +19,10 @@
 //! | `neighbours` | the best lexical evidence among the other places within `neighbour_radius_m`: where the query was taken, its neighbours match too |
 //!
 //! The score is `Σ wᵢ·featureᵢ`, each product a named part of the explanation, with one
-//! weight vector per query shape: [`Shape::Views`] (two or more frames, the views align) and
-//! [`Shape::Single`] (one frame: an operator's text, a single camera). Weights are trained by
+//! weight vector per query shape: [`Shape::Views`] (two or more frames, the views align),
+//! [`Shape::Frame`] (one camera frame: it aligns with the places' first view) and
+//! [`Shape::Single`] (an operator's text, or one description of unknown position). Weights
+//! are trained by
 //! `t2g train-ranker` (listwise softmax over the first stage's candidates, see
 //! `crate::train::ranker`) and scaled so that the positive ones sum to 1; `scale` is the
 //! softmax temperature's inverse the training found, kept for calibration.
@@ -69,24 +71,41 @@ pub type FeatureVector = [f64; N_FEATURES];
 pub enum Shape {
     /// Two or more frames in capture order: view evidence applies.
     Views,
-    /// One frame: operator text, a single camera.
+    /// One camera frame, the first of the capture order: it aligns with the places' first
+    /// view (a capture rig's views come in a fixed order, so the same camera saw the same
+    /// side of the street).
+    Frame,
+    /// One description of no known position: an operator's text.
     Single,
 }
 
 impl Shape {
-    pub fn of(frames: usize) -> Self {
+    /// The shape of a query of `frames` frames; `positioned` when they are camera frames in
+    /// capture order (not an operator's text).
+    pub fn of(frames: usize, positioned: bool) -> Self {
         if frames >= MIN_VIEWS {
             Self::Views
+        } else if positioned && frames == 1 {
+            Self::Frame
         } else {
             Self::Single
         }
     }
 
+    /// Every shape, in the order of the model file.
+    pub const ALL: [Shape; 3] = [Self::Views, Self::Frame, Self::Single];
+
     pub fn as_str(self) -> &'static str {
         match self {
             Self::Views => "views",
+            Self::Frame => "frame",
             Self::Single => "single",
         }
+    }
+
+    /// Whether the query's views compare with the places' views at the same positions.
+    pub fn aligned(self) -> bool {
+        matches!(self, Self::Views | Self::Frame)
     }
 }
 
@@ -112,6 +131,9 @@ pub struct RankerModel {
     /// Feature names: must be [`FEATURES`], in order.
     pub features: Vec<String>,
     pub views: ShapeWeights,
+    /// One camera frame; a model without them scores such queries with `single`'s.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frame: Option<ShapeWeights>,
     pub single: ShapeWeights,
     /// First-stage candidates it was trained on (re-ranking fewer loses recall, more costs
     /// time for little).
@@ -143,6 +165,8 @@ pub const N_REFINED: usize = N_FEATURES + NODE_FEATURES.len();
 pub struct Refine {
     pub depth: usize,
     pub views: ShapeWeights,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frame: Option<ShapeWeights>,
     pub single: ShapeWeights,
 }
 
@@ -150,8 +174,16 @@ impl Refine {
     pub fn weights(&self, shape: Shape) -> &ShapeWeights {
         match shape {
             Shape::Views => &self.views,
+            Shape::Frame => self.frame.as_ref().unwrap_or(&self.single),
             Shape::Single => &self.single,
         }
+    }
+
+    fn shapes(&self) -> Vec<(&'static str, &ShapeWeights)> {
+        let mut out = vec![("refine.views", &self.views)];
+        out.extend(self.frame.as_ref().map(|w| ("refine.frame", w)));
+        out.push(("refine.single", &self.single));
+        out
     }
 }
 
@@ -201,7 +233,10 @@ impl RankerModel {
                 self.features
             ));
         }
-        for (name, w) in [("views", &self.views), ("single", &self.single)] {
+        let mut shapes = vec![("views", &self.views)];
+        shapes.extend(self.frame.as_ref().map(|w| ("frame", w)));
+        shapes.push(("single", &self.single));
+        for (name, w) in shapes {
             if w.weights.len() != N_FEATURES || w.weights.iter().any(|x| !x.is_finite()) {
                 return Err(format!("{name}: needs {N_FEATURES} finite weights"));
             }
@@ -213,7 +248,7 @@ impl RankerModel {
             return Err("candidates must be positive".into());
         }
         if let Some(r) = &self.refine {
-            for (name, w) in [("refine.views", &r.views), ("refine.single", &r.single)] {
+            for (name, w) in r.shapes() {
                 if w.weights.len() != N_REFINED || w.weights.iter().any(|x| !x.is_finite()) {
                     return Err(format!("{name}: needs {N_REFINED} finite weights"));
                 }
@@ -239,6 +274,7 @@ impl RankerModel {
     pub fn weights(&self, shape: Shape) -> &ShapeWeights {
         match shape {
             Shape::Views => &self.views,
+            Shape::Frame => self.frame.as_ref().unwrap_or(&self.single),
             Shape::Single => &self.single,
         }
     }
@@ -500,15 +536,15 @@ impl CrossViews {
     }
 
     /// Mean over query views of the same position's cosine, of the neighbouring positions'
-    /// (cyclic over the place's views), and of the best position's. Each query view is
-    /// compared with each of the place's views once.
-    fn evidence(&self, index: &ViewIndex, slot: usize) -> (f64, f64, f64) {
+    /// (cyclic over the place's views), and of the best position's; the first two only when
+    /// the views are `aligned` (0 otherwise). Each query view is compared with each of the
+    /// place's views once.
+    fn evidence(&self, index: &ViewIndex, slot: usize, aligned: bool) -> (f64, f64, f64) {
         let frames = self.0.len();
         if frames == 0 {
             return (0.0, 0.0, 0.0);
         }
         let place_views = index.count(slot);
-        let aligned = frames >= MIN_VIEWS;
         let (mut same, mut adjacent, mut best) = (0.0, 0.0, 0.0);
         let mut row = Vec::with_capacity(place_views);
         for i in 0..frames {
@@ -532,10 +568,11 @@ impl CrossViews {
         (same / n, adjacent / n, best / n)
     }
 
-    /// Mean over query views of the same position's cosine only.
-    fn aligned(&self, index: &ViewIndex, slot: usize) -> f64 {
+    /// Mean over query views of the same position's cosine only (0 when the views are not
+    /// `aligned`).
+    fn aligned(&self, index: &ViewIndex, slot: usize, aligned: bool) -> f64 {
         let frames = self.0.len();
-        if frames < MIN_VIEWS {
+        if !aligned || frames == 0 {
             return 0.0;
         }
         (0..frames)
@@ -581,7 +618,14 @@ pub struct RerankQuery {
     views: CrossViews,
     char_views: CrossViews,
     sp: crate::kernel::SpQuery,
-    frames: usize,
+    shape: Shape,
+}
+
+impl RerankQuery {
+    /// Which weights the query gets.
+    pub fn shape(&self) -> Shape {
+        self.shape
+    }
 }
 
 impl Engine {
@@ -599,7 +643,7 @@ impl Engine {
                 max,
             ),
             sp: crate::kernel::SpQuery::new(&query.sp),
-            frames: query.views.len(),
+            shape: query.shape(),
         }
     }
 
@@ -616,8 +660,11 @@ impl Engine {
         if slot >= self.visible() {
             return None;
         }
-        let (views, adjacent, best) = prepared.views.evidence(&self.views, slot);
-        let char_views = prepared.char_views.aligned(&self.rerank.char_views, slot);
+        let aligned = prepared.shape.aligned();
+        let (views, adjacent, best) = prepared.views.evidence(&self.views, slot, aligned);
+        let char_views = prepared
+            .char_views
+            .aligned(&self.rerank.char_views, slot, aligned);
         let location = |s: usize| {
             (s < self.visible()
                 && self.live[s]
@@ -644,15 +691,14 @@ impl Engine {
         ])
     }
 
-    /// A neighbour's lexical evidence: its words, and its views side by side when the query
-    /// has views, in equal parts.
+    /// A neighbour's lexical evidence: its words, and its views side by side when the query's
+    /// views align, in equal parts.
     fn evidence(&self, prepared: &RerankQuery, slot: usize) -> f64 {
         let place = self.lexical.score(&prepared.place, slot);
-        let frames = prepared.views.0.len();
-        if frames < MIN_VIEWS {
+        if !prepared.shape.aligned() {
             return place;
         }
-        0.5 * (place + prepared.views.aligned(&self.views, slot))
+        0.5 * (place + prepared.views.aligned(&self.views, slot, true))
     }
 
     /// Re-scores the first stage's `hits` with `model` and returns the best `k`, best first
@@ -667,7 +713,7 @@ impl Engine {
         exclude: &[i64],
     ) -> Vec<Hit> {
         let prepared = self.rerank_query(query);
-        let shape = Shape::of(prepared.frames);
+        let shape = prepared.shape;
         let mut scored: Vec<(usize, Hit)> = hits
             .into_iter()
             .enumerate()
@@ -768,6 +814,7 @@ mod tests {
                 weights: vec![0.2, 0.3, 0.1, 0.0, 0.2, 0.0, 0.0, 0.1, 0.05, 0.05],
                 scale: 20.0,
             },
+            frame: None,
             single: ShapeWeights {
                 weights: vec![0.5, 0.0, 0.0, 0.2, 0.3, 0.0, 0.0, 0.1, 0.0, -0.1],
                 scale: 15.0,
@@ -791,8 +838,20 @@ mod tests {
         assert_eq!(r.parts[9].name, "neighbours");
         let s = m.score(Shape::Single, &f);
         assert!((s.final_score - (0.25 + 0.04 + 0.18 + 0.07 - 0.09)).abs() < 1e-12);
-        assert_eq!(Shape::of(1), Shape::Single);
-        assert_eq!(Shape::of(4), Shape::Views);
+        assert_eq!(Shape::of(1, false), Shape::Single);
+        assert_eq!(Shape::of(1, true), Shape::Frame);
+        assert_eq!(Shape::of(4, true), Shape::Views);
+        assert_eq!(Shape::of(0, true), Shape::Single);
+        // A model without a camera frame's weights scores one with an operator text's.
+        assert_eq!(m.score(Shape::Frame, &f).final_score, s.final_score);
+        let mut framed = m.clone();
+        framed.frame = Some(ShapeWeights {
+            weights: vec![0.1, 0.6, 0.0, 0.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0],
+            scale: 10.0,
+        });
+        let r = framed.score(Shape::Frame, &f);
+        assert!((r.final_score - (0.05 + 0.24 + 0.18)).abs() < 1e-12);
+        assert_eq!(r.shape, Shape::Frame);
     }
 
     #[test]
@@ -801,6 +860,14 @@ mod tests {
         let path = dir.path().join("ranker.json");
         model().save(&path).unwrap();
         assert_eq!(RankerModel::load(&path).unwrap(), model());
+        let mut framed = model();
+        framed.frame = Some(framed.single.clone());
+        framed.save(&path).unwrap();
+        assert_eq!(RankerModel::load(&path).unwrap(), framed);
+        framed.frame.as_mut().unwrap().weights.pop();
+        framed.save(&path).unwrap();
+        let e = RankerModel::load(&path).unwrap_err().to_string();
+        assert!(e.contains("frame"), "{e}");
         let mut bad = model();
         bad.features.swap(0, 1);
         bad.save(&path).unwrap();
@@ -880,6 +947,7 @@ mod tests {
                 weights,
                 scale: 20.0,
             },
+            frame: None,
             single: ShapeWeights {
                 weights: vec![0.0; N_REFINED],
                 scale: 1.0,

@@ -120,6 +120,8 @@ impl Service {
         let built = self.build_query_graphs(&resolved).await?;
         let query_graph = built.place;
         let views = built.frame_graphs;
+        // An operator's text has no position in the capture order; frames do.
+        let positioned = input.frames.is_some();
         let parse_ms = ms(parse_started) - ms_of(frame_timings.caption);
         let choice = strategy.choose(&stats(&query_graph));
 
@@ -151,6 +153,7 @@ impl Service {
                     ticket,
                     &for_cpu.graph,
                     &views,
+                    positioned,
                     for_cpu.alpha.alpha,
                     k,
                     mode,
@@ -218,6 +221,7 @@ impl Service {
         ticket: Ticket,
         graph: &SceneGraph,
         views: &[SceneGraph],
+        positioned: bool,
         alpha: f64,
         k: usize,
         mode: SearchMode,
@@ -233,6 +237,7 @@ impl Service {
         let started = Instant::now();
         let query = EngineQuery::new(graph, embedding, alpha, self.config.kernel.labelled)
             .with_views(views);
+        let query = if positioned { query } else { query.as_text() };
         let engine = self.read_index()?;
         // The confidence reads the first `confidence::TOP` candidates and the learned
         // ranking's second stage re-scores its `refine_depth`, whatever k asks for.

@@ -1,7 +1,7 @@
 //! `t2g train-ranker`: the learned re-ranker's weights (see [`crate::search::rerank`]).
 //!
-//! For every query of the training split, in every shape a user sends (all frames; each frame
-//! alone; all frames as one text; a short text), the served first stage yields its candidates
+//! For every query of the training split, in every shape a user sends (all frames; the first
+//! frame alone; all frames as one text; a short text), the served first stage yields its candidates
 //! and each candidate its features; a candidate is positive when it lies within the radius.
 //! Per shape, the weights minimise the listwise softmax loss `−log Σ_positive softmax(w·x)`
 //! over each query's candidates, plus `l2·|w|²`, by full-batch Adam from zero (deterministic).
@@ -56,8 +56,10 @@ pub fn collect(
         .enumerate()
     {
         let alpha = strategy.choose(&stats(graph)).alpha;
-        let query = EngineQuery::new(graph, embedding.clone(), alpha, config.kernel.labelled)
-            .with_views(frames);
+        let query = queries.query(
+            EngineQuery::new(graph, embedding.clone(), alpha, config.kernel.labelled)
+                .with_views(frames),
+        );
         let (hits, _) = engine.search(
             &query,
             candidates,
@@ -67,7 +69,7 @@ pub fn collect(
         let prepared = engine.rerank_query(&query);
         let positives = &truth.positives[q];
         let mut c = Candidates {
-            shape: Shape::of(frames.len()),
+            shape: prepared.shape(),
             features: Vec::with_capacity(hits.len()),
             positive: Vec::with_capacity(hits.len()),
             ids: Vec::with_capacity(hits.len()),
