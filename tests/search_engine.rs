@@ -759,13 +759,31 @@ fn views_enter_the_lexical_score_side_by_side() {
         "fast mode's bound includes the view evidence"
     );
 
-    // One frame (an operator's text): no view evidence, the merged graphs alone.
+    // One description as an operator's text: no view evidence, the merged graphs alone.
     let q = &w.graphs[3];
-    let one = EngineQuery::new(q, w.embeddings[3].clone(), 0.9, true).with_views(&views[3][..1]);
+    let camera = EngineQuery::new(q, w.embeddings[3].clone(), 0.9, true).with_views(&views[3][..1]);
+    let text = camera.clone().as_text();
     let (hits, _) = engine
-        .search(&one, 5, SearchMode::Exact, &SearchFilter::default())
+        .search(&text, 5, SearchMode::Exact, &SearchFilter::default())
         .expect("search");
     assert!(hits.iter().all(|h| h.breakdown.views.is_none()));
+    // The same from a camera: the first of the capture order, compared with the places'
+    // first views, and fast mode's bound includes it.
+    let (exact, _) = engine
+        .search(&camera, 10, SearchMode::Exact, &SearchFilter::default())
+        .expect("search");
+    let (fast, _) = engine
+        .search(&camera, 10, SearchMode::Fast, &SearchFilter::default())
+        .expect("search");
+    let ids = |h: &[t2g::search::Hit]| h.iter().map(|h| h.meta.id).collect::<Vec<_>>();
+    assert_eq!(ids(&fast), ids(&exact));
+    let first_views = brute_force_views(&views, &views[3][..1]);
+    for h in &exact {
+        let v = h.breakdown.views.expect("view evidence");
+        assert_eq!(v.views, 1);
+        assert_eq!(v.weight, mu);
+        assert!((v.mean - first_views[h.meta.id as usize - 1]).abs() < 1e-9);
+    }
 }
 
 /// Embeddings wider than the sketch's rank (so its bounds are truncated), inserted one by one

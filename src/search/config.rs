@@ -36,9 +36,10 @@ pub struct SearchConfig {
     /// λ: share of the α side given to lexical evidence (TF-IDF of node phrases);
     /// `score = α·[(1−λ)·semantic + λ·lexical] + (1−α)·structural`. 0 is the paper's fusion.
     pub lexical_weight: f64,
-    /// μ: for queries of two or more frames, share of the lexical evidence given to comparing
-    /// the views side by side (query frame i against place frame i, as a fixed camera rig
-    /// takes them); the rest compares the merged place graphs.
+    /// μ: for queries of camera frames (one or more, sent as `frames`), share of the lexical
+    /// evidence given to comparing the views side by side (query frame i against place frame
+    /// i, as a fixed camera rig takes them; one frame is the first); the rest compares the
+    /// merged place graphs. An operator's text has no position and no view evidence.
     pub view_weight: f64,
     /// Frames per place compared side by side; later frames only enter the merged graph.
     pub max_views: usize,

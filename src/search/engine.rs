@@ -830,12 +830,14 @@ impl Engine {
         }
     }
 
-    /// μ for this query.
+    /// μ for this query: its views' share of the lexical evidence (0 when they align with
+    /// no position of the places).
     fn mu(&self, query: &EngineQuery) -> f64 {
-        if query.paper {
-            0.0
-        } else {
-            self.config.view_weight
+        use crate::search::rerank::Shape;
+        match query.shape() {
+            _ if query.paper => 0.0,
+            Shape::Views | Shape::Frame => self.config.view_weight,
+            Shape::Single => 0.0,
         }
     }
 
@@ -843,7 +845,7 @@ impl Engine {
         let views = self.views.query(&query.views);
         LexicalQueries {
             place: self.lexical.query(&query.terms),
-            views: (self.mu(query) > 0.0 && views.is_active()).then_some(views),
+            views: (self.mu(query) > 0.0).then_some(views),
             lambda: self.lambda(query),
             mu: self.mu(query),
         }

@@ -8,8 +8,9 @@
 //!
 //! Each view position has its own TF-IDF index (idf fitted on that position's frames), and a
 //! query's view score against a place is the mean over the query's views of the per-position
-//! cosines (0 where the place has no such view). A query with fewer than [`MIN_VIEWS`] frames
-//! (an operator's text, a single camera) has no view evidence.
+//! cosines (0 where the place has no such view). A single camera frame is the first of the
+//! capture order and compares with the places' first view; an operator's text has no
+//! position and no view evidence.
 
 use serde::{Deserialize, Serialize};
 
@@ -68,11 +69,6 @@ impl ViewEvidence {
 pub struct ViewQuery(Vec<LexicalQuery>);
 
 impl ViewQuery {
-    /// Whether view evidence applies to this query.
-    pub fn is_active(&self) -> bool {
-        self.0.len() >= MIN_VIEWS
-    }
-
     pub fn len(&self) -> usize {
         self.0.len()
     }
@@ -266,7 +262,6 @@ mod tests {
             &["gas station", "red church"],
         ]);
         let q = ix.query(&terms(&["red church", "gas station"]));
-        assert!(q.is_active());
         let same = ix.scores(&q, 0);
         let swapped = ix.scores(&q, 1);
         assert!((same[0] - 1.0).abs() < 1e-12 && (same[1] - 1.0).abs() < 1e-12);
@@ -276,14 +271,16 @@ mod tests {
     }
 
     #[test]
-    fn missing_place_views_count_as_zero_and_single_frames_are_inactive() {
+    fn missing_place_views_count_as_zero() {
         let ix = index(&[&["tree", "house", "shop"], &["tree"]]);
         let q = ix.query(&terms(&["tree", "house", "shop"]));
         let short = ix.scores(&q, 1);
         assert!((short[0] - 1.0).abs() < 1e-12);
         assert_eq!(&short[1..], &[0.0, 0.0]);
         assert!((ix.mean(&q, 1) - 1.0 / 3.0).abs() < 1e-12);
-        assert!(!ix.query(&terms(&["tree"])).is_active());
+        // One frame compares with the first view only.
+        let one = ix.query(&terms(&["tree"]));
+        assert_eq!(ix.scores(&one, 1), vec![1.0]);
     }
 
     #[test]
