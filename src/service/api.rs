@@ -124,8 +124,11 @@ pub struct PlaceListParams {
 #[derive(Debug, Clone, Default, Deserialize, Serialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct QueryIn {
+    /// A vehicle's frames in capture order (its rig's positions), compared view by view with
+    /// the places' frames; a single frame is taken as the first position's.
     #[serde(default)]
     pub frames: Option<Vec<FrameIn>>,
+    /// An operator's description: no position, so no view-by-view evidence.
     #[serde(default)]
     pub text: Option<String>,
     /// Number of candidates (default 10, at most `search.max_k`).
